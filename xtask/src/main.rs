@@ -5,6 +5,11 @@
 //!   command to run. Then it asks `dpod info` which adapter dpod will use.
 //! - `test`: `setup`, then every test of the workspace.
 //! - `bench`: `setup`, then the benchmarks (`cargo bench --workspace`), extra arguments passed on.
+//! - `demo`: `setup`, then `dpod demo` (release build) on the bundled demo object and model.
+//! - `train-demo`: regenerates the demo object (`assets/demo/models`) and retrains its CENet
+//!   in two stages (`assets/demo/cenet/train.json`, then `finetune.json` from its result),
+//!   copying the model, logs, curves and validation metrics into `assets/demo/cenet/`. Extra
+//!   arguments go to both `dpod train` runs (e.g. `--resume` after an interruption).
 use std::path::Path;
 use std::process::{Command, ExitCode};
 
@@ -79,6 +84,47 @@ fn setup() -> Result<(), String> {
     run(cargo().args(["run", "--quiet", "--package", "dpod", "--", "info"]))
 }
 
+/// Regenerates the demo object and retrains the demo CENet (see the module docs).
+fn train_demo(extra: &[String]) -> Result<(), String> {
+    let dpod = |args: &[&str]| {
+        let mut c = cargo();
+        c.args(["run", "--release", "--package", "dpod", "--"])
+            .args(args);
+        c
+    };
+    run(&mut dpod(&["demo-object", "--out", "assets/demo/models"]))?;
+    // Stage 1 (train.json) from scratch, stage 2 (finetune.json) from stage 1's model.
+    for (config, out, prefix) in [
+        ("assets/demo/cenet/train.json", "target/train-demo", ""),
+        (
+            "assets/demo/cenet/finetune.json",
+            "target/train-demo-ft",
+            "finetune_",
+        ),
+    ] {
+        let mut train = dpod(&["train", "--config", config, "--out", out]);
+        run(train.args(extra))?;
+        for f in ["log.csv", "curves.png"] {
+            let (src, dst) = (
+                Path::new(out).join(f),
+                Path::new("assets/demo/cenet").join(format!("{prefix}{f}")),
+            );
+            std::fs::copy(&src, &dst)
+                .map_err(|e| format!("copying {} to {}: {e}", src.display(), dst.display()))?;
+        }
+    }
+    for f in ["model.safetensors", "validation.json"] {
+        let (src, dst) = (
+            Path::new("target/train-demo-ft").join(f),
+            Path::new("assets/demo/cenet").join(f),
+        );
+        std::fs::copy(&src, &dst)
+            .map_err(|e| format!("copying {} to {}: {e}", src.display(), dst.display()))?;
+    }
+    eprintln!("xtask: the demo CENet is in assets/demo/cenet/");
+    Ok(())
+}
+
 fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let result = match args.first().map(String::as_str) {
@@ -91,8 +137,16 @@ fn main() -> ExitCode {
         Some("bench") => {
             setup().and_then(|_| run(cargo().args(["bench", "--workspace"]).args(&args[1..])))
         }
+        Some("demo") => setup().and_then(|_| {
+            run(cargo()
+                .args(["run", "--release", "--package", "dpod", "--", "demo"])
+                .args(&args[1..]))
+        }),
+        Some("train-demo") => setup().and_then(|_| train_demo(&args[1..])),
         _ => Err(
-            "usage: cargo xtask setup | test [cargo test args] | bench [cargo bench args]".into(),
+            "usage: cargo xtask setup | test [cargo test args] | bench [cargo bench args] \
+                  | demo [dpod demo args] | train-demo [dpod train args]"
+                .into(),
         ),
     };
     match result {

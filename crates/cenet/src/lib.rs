@@ -40,10 +40,12 @@ mod decode;
 mod depth_input;
 pub mod layout;
 pub mod net;
+mod train_net;
 mod weights;
 
 pub use config::{CenetConfig, EncoderKind, NormKind, CONFIG_METADATA_KEY};
 pub use net::{Cenet, CenetLogits, CenetOutput, Feature};
+pub use train_net::{AdamMoments, StepLoss, TrainTargets, TrainableCenet};
 pub use weights::{fnv1a64, splitmix_uniform, CenetWeights, InitMode};
 
 pub use crop::{crop_rgb, CropBox, CropTransform, IMAGENET_MEAN, IMAGENET_STD};

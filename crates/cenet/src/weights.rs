@@ -103,7 +103,7 @@ impl CenetWeights {
     }
 
     /// Writes a safetensors file with the config JSON in `__metadata__`
-    /// ([`CONFIG_METADATA_KEY`]).
+    /// ([`CONFIG_METADATA_KEY`]), atomically.
     pub fn save(&self, path: impl AsRef<Path>) -> Result<(), NetError> {
         let path = path.as_ref();
         let io = |e: String| NetError::Weights(format!("{}: {e}", path.display()));
@@ -122,7 +122,14 @@ impl CenetWeights {
         }
         let meta = HashMap::from([(CONFIG_METADATA_KEY.to_string(), self.config.to_json())]);
         let out = safetensors::serialize(views, Some(meta)).map_err(|e| io(e.to_string()))?;
-        std::fs::write(path, out).map_err(|e| io(e.to_string()))
+        // Atomically: a temporary file in the same folder, then a rename, so a reader never
+        // sees a half-written file and a failed write leaves the old one intact.
+        let tmp = path.with_extension(format!("tmp{}", std::process::id()));
+        std::fs::write(&tmp, out).map_err(|e| io(e.to_string()))?;
+        std::fs::rename(&tmp, path).map_err(|e| {
+            let _ = std::fs::remove_file(&tmp);
+            io(e.to_string())
+        })
     }
 
     /// Loads a file written by [`CenetWeights::save`] (config from its metadata).

@@ -1,6 +1,10 @@
 //! dpod: DPODv2 6-DoF object pose estimation on wgpu. This crate is the facade over the stage
 //! crates and holds the `dpod` command line's building blocks.
+pub mod demo;
+pub mod estimate;
 pub mod models;
+pub mod multiview;
+pub mod overlay;
 pub mod pipeline;
 pub mod render_image;
 pub mod synth;

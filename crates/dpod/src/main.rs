@@ -1,9 +1,13 @@
 //! The `dpod` command-line interface.
 use clap::{Parser, Subcommand};
 
+mod cli_demo;
+mod cli_estimate;
 mod cli_eval;
+mod cli_refine;
 mod cli_render;
 mod cli_synth;
+mod cli_train;
 mod solve;
 
 #[derive(Parser)]
@@ -32,6 +36,15 @@ enum Command {
     Info,
     /// Render every ground-truth instance of a BOP image: depth, NOCS, masks, colour, gt-info.
     Render(cli_render::RenderArgs),
+    /// Render a scene of the bundled demo object, estimate its poses with the bundled CENet,
+    /// print the errors and write overlays.
+    Demo(cli_demo::DemoArgs),
+    /// Estimate poses on a BOP dataset with trained CENets (BOP results CSV + JSON timings).
+    Estimate(cli_estimate::EstimateArgs),
+    /// Refine BOP results jointly over sets of calibrated views (soft-rasterizer refiner).
+    Refine(cli_refine::RefineArgs),
+    /// Train a CENet on synthetic crops of a CAD model (config file, checkpoints, resume).
+    Train(cli_train::TrainArgs),
     /// Evaluate BOP results (BOP19 protocol: VSD, MSSD, MSPD, AR) and ADD(-S) recall.
     Eval(cli_eval::EvalArgs),
 }
@@ -50,6 +63,10 @@ fn main() {
         Command::Render(args) => cli_render::run(args),
         Command::Info => info(),
         Command::Eval(args) => cli_eval::run(args),
+        Command::Train(args) => cli_train::run(args),
+        Command::Demo(args) => cli_demo::run(args),
+        Command::Refine(args) => cli_refine::run(args),
+        Command::Estimate(args) => cli_estimate::run(args),
         Command::Synth(args) => cli_synth::run(args),
         Command::DemoObject(args) => cli_synth::run_demo_object(args),
         Command::SynthCrops(args) => cli_synth::run_synth_crops(args),

@@ -3,6 +3,8 @@
 //!
 //! - [`Variant::Rgb`]: 2D–3D correspondences, PnP-RANSAC.
 //! - [`Variant::RgbDKabsch`]: the same correspondences lifted with the depth image, Kabsch-RANSAC.
+//! - [`Variant::Rgbd`]: CENet on the depth crop (eq. 8 input), correspondences lifted with the
+//!   depth image, Kabsch-RANSAC.
 //!
 //! The correspondence source is a [`CorrespondencePredictor`]: CENet once trained models exist,
 //! or [`RenderedNocsPredictor`], which renders the NOCS of known poses with the hard rasterizer —
@@ -24,6 +26,24 @@ pub enum Variant {
     Rgb,
     /// Correspondences lifted with the depth image, Kabsch + RANSAC.
     RgbDKabsch,
+    /// CENet on depth, Kabsch + RANSAC on the lifted correspondences.
+    Rgbd,
+}
+
+impl Variant {
+    /// Whether the variant needs the depth image.
+    pub fn needs_depth(self) -> bool {
+        self != Variant::Rgb
+    }
+
+    /// The CENet input the variant takes: 3 (RGB) or 1 (depth) channels.
+    pub fn input_channels(self) -> usize {
+        if self == Variant::Rgbd {
+            1
+        } else {
+            3
+        }
+    }
 }
 
 /// A 2D detection: object, BOP box `[x, y, w, h]`, score.
@@ -101,8 +121,8 @@ impl<P: CorrespondencePredictor> Pipeline<P> {
                 image.height
             );
         }
-        if self.variant == Variant::RgbDKabsch && image.depth.is_none() {
-            bail!("the rgb-dkabsch variant needs a depth image");
+        if self.variant.needs_depth() && image.depth.is_none() {
+            bail!("the {:?} variant needs a depth image", self.variant);
         }
         let crops = detections
             .iter()
@@ -116,7 +136,7 @@ impl<P: CorrespondencePredictor> Pipeline<P> {
                     let (p2, p3) = pnp_pairs(&c);
                     pnp_ransac(&image.camera, &p2, &p3, &self.pnp)
                 }
-                Variant::RgbDKabsch => {
+                Variant::RgbDKabsch | Variant::Rgbd => {
                     let (m, cam) = kabsch_pairs(&c);
                     kabsch_ransac(&m, &cam, &self.kabsch)
                 }
@@ -216,6 +236,120 @@ impl CorrespondencePredictor for RenderedNocsPredictor {
                 depth,
                 &DecodeOptions::default(),
             )?);
+        }
+        Ok(out)
+    }
+}
+
+/// Radius T of eq. 8's neighbourhood mean (paper: 5).
+pub const DEPTH_NEIGHBOURHOOD: usize = 5;
+
+/// Correspondences from trained CENets, one per object (paper, stage 2): every crop of an
+/// object goes through its network in one batch, then is decoded (with the depth image for
+/// [`Variant::RgbDKabsch`]).
+pub struct CenetPredictor {
+    /// Object id → (network, NOCS frame of its model).
+    pub networks: BTreeMap<u32, (dpod_cenet::Cenet, NocsFrame)>,
+    pub decode: DecodeOptions,
+}
+
+impl CenetPredictor {
+    pub fn new() -> Self {
+        Self {
+            networks: BTreeMap::new(),
+            decode: DecodeOptions::default(),
+        }
+    }
+
+    /// Adds the network of `obj_id` (RGB: 3 input channels, depth: 1).
+    pub fn insert(&mut self, obj_id: u32, net: dpod_cenet::Cenet, frame: NocsFrame) -> Result<()> {
+        let c = net.config().in_channels;
+        if c != 3 && c != 1 {
+            bail!("the network for object {obj_id} takes {c} input channels (3 or 1 expected)");
+        }
+        self.networks.insert(obj_id, (net, frame));
+        Ok(())
+    }
+
+    /// Checks that every network takes the input `variant` needs.
+    pub fn check_variant(&self, variant: Variant) -> Result<()> {
+        for (id, (n, _)) in &self.networks {
+            if n.config().in_channels != variant.input_channels() {
+                bail!(
+                    "the network for object {id} takes {} input channels; the {variant:?} \
+                     variant needs {}",
+                    n.config().in_channels,
+                    variant.input_channels()
+                );
+            }
+        }
+        Ok(())
+    }
+
+    /// The crop side the networks take (all must agree).
+    pub fn crop_size(&self) -> Result<usize> {
+        let mut sizes = self.networks.values().map(|(n, _)| n.config().input_size);
+        let first = sizes.next().context("no networks")?;
+        if sizes.any(|s| s != first) {
+            bail!("the networks take different crop sizes");
+        }
+        Ok(first)
+    }
+}
+
+impl Default for CenetPredictor {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl CorrespondencePredictor for CenetPredictor {
+    fn predict(
+        &mut self,
+        image: &ImageInput<'_>,
+        crops: &[(Detection, CropTransform)],
+    ) -> Result<Vec<Vec<Correspondence>>> {
+        let mut out: Vec<Vec<Correspondence>> = vec![Vec::new(); crops.len()];
+        let ids: std::collections::BTreeSet<u32> = crops.iter().map(|(d, _)| d.obj_id).collect();
+        for id in ids {
+            let (net, frame) = self
+                .networks
+                .get_mut(&id)
+                .with_context(|| format!("no CENet for object {id}"))?;
+            let which: Vec<usize> = (0..crops.len())
+                .filter(|&i| crops[i].0.obj_id == id)
+                .collect();
+            let mut input = Vec::new();
+            let depth_net = net.config().in_channels == 1;
+            for &i in &which {
+                if depth_net {
+                    let d = image
+                        .depth
+                        .context("a depth network needs the depth image")?;
+                    input.extend(dpod_cenet::prepare_depth_crop(
+                        d,
+                        image.width,
+                        image.height,
+                        &crops[i].1,
+                        DEPTH_NEIGHBOURHOOD,
+                    )?);
+                } else {
+                    input.extend(dpod_cenet::crop_rgb(
+                        image.rgb,
+                        image.width,
+                        image.height,
+                        &crops[i].1,
+                    )?);
+                }
+            }
+            let pred = net.forward(&input, which.len())?;
+            for (k, &i) in which.iter().enumerate() {
+                let depth = image
+                    .depth
+                    .map(|d| (d, image.width, image.height, &image.camera));
+                out[i] =
+                    decode_correspondences(&pred.crop(k), &crops[i].1, frame, depth, &self.decode)?;
+            }
         }
         Ok(out)
     }

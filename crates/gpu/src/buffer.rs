@@ -153,6 +153,18 @@ impl<T: Pod> GpuBuffer<T> {
     }
 
     /// The buffer's elements (padded to 16 bytes) as a binding resource.
+    /// A second handle to the same GPU memory (e.g. an optimiser updating a layer's weights in
+    /// place): writes through either are seen by both.
+    pub fn alias(&self) -> Self {
+        Self {
+            buffer: self.buffer.clone(),
+            len: self.len,
+            shape: self.shape.clone(),
+            label: self.label.clone(),
+            _element: PhantomData,
+        }
+    }
+
     pub fn binding(&self) -> wgpu::BindingResource<'_> {
         wgpu::BindingResource::Buffer(wgpu::BufferBinding {
             buffer: &self.buffer,

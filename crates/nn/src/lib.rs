@@ -1,6 +1,5 @@
-//! Neural-network layers of dpod as WGSL compute kernels (inference; the layers keep their
-//! PyTorch weights on the CPU and every kernel has an f64 CPU reference, ready for a backward
-//! pass later).
+//! Neural-network layers of dpod as WGSL compute kernels, forward and backward, with the
+//! optimiser and a tiny tape for training; every kernel has an f64 CPU reference.
 //!
 //! - **Layout**: activations are [`Tensor`]s in NHWC (channels fastest). Convolutions become
 //!   implicit GEMMs whose reduction runs over contiguous channels (vec4 loads), the per-pixel
@@ -20,16 +19,31 @@
 //!   ReLU6, add, max pool, global average pool, bilinear resize (align_corners=False), channel
 //!   copy / concatenation, per-pixel softmax and argmax, and the fused "1x1 conv -> softmax over
 //!   bins" head ([`Recorder::bin_head`]) that never materialises the logits.
-//! - [`reference`]: plain CPU (f64) implementations defining each kernel's semantics.
+//! - **Training** ([`grad`], [`Tape`], [`Params`]): backward kernels of every layer above
+//!   (convolution dX / dW / db for dense, depthwise and grouped kernels; training-mode batch
+//!   norm with running statistics; instance norm; activations; max pool; bilinear resize;
+//!   channel slices), softmax cross-entropy and Dice losses, Adam. Forward ops record onto a
+//!   [`Tape`]; [`Tape::backward`] accumulates gradients; [`Params::adam_step`] updates the
+//!   layers' GPU weights in place. Deterministic: no atomics, fixed reduction orders.
+//! - [`reference`], [`grad_reference`]: plain CPU (f64) implementations defining each kernel's
+//!   semantics.
 //! - [`io`]: named f32 tensors in safetensors files.
 mod error;
+pub mod grad;
+pub mod grad_reference;
 pub mod io;
 mod layers;
 mod recorder;
 pub mod reference;
+mod tape;
 mod tensor;
 
 pub use error::{NnError, Result};
+pub use grad::{AdamConfig, AdamState, BatchNorm, NormStats};
 pub use layers::{fold_batch_norm, Activation, BinHead, Conv2d, ConvKind, ConvSpec, InstanceNorm};
 pub use recorder::{BinPrediction, Recorder};
+pub use tape::{
+    BatchNormId, ConvId, InstanceNormId, Param, Params, Tape, TrainBatchNorm, TrainConv,
+    TrainInstanceNorm, Var,
+};
 pub use tensor::{nchw_to_nhwc, nhwc_to_nchw, Tensor};

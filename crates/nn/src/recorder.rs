@@ -15,11 +15,11 @@ struct ConvParams {
 
 #[repr(C)]
 #[derive(Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
-struct P16 {
-    v: [u32; 16],
+pub(crate) struct P16 {
+    pub(crate) v: [u32; 16],
 }
 
-fn p16(vals: &[u32]) -> P16 {
+pub(crate) fn p16(vals: &[u32]) -> P16 {
     let mut p = P16::default();
     p.v[..vals.len()].copy_from_slice(vals);
     p
@@ -34,7 +34,7 @@ const HEAD_PIXELS: usize = 4;
 /// Output pixels per invocation of the 3x3 depthwise kernels (`crates/nn/tools/gen_dw.py`).
 const DW_TILE: usize = 4;
 
-fn u(v: usize) -> u32 {
+pub(crate) fn u(v: usize) -> u32 {
     v as u32
 }
 
@@ -148,7 +148,7 @@ impl Recorder {
         Tensor::from_buffer(buf, shape)
     }
 
-    fn u32_buffer(&mut self, shape: &[usize]) -> Result<GpuBuffer<u32>> {
+    pub(crate) fn u32_buffer(&mut self, shape: &[usize]) -> Result<GpuBuffer<u32>> {
         let label = self.slot();
         let buf = self.pool.get::<u32>(&self.ctx, &label, shape)?;
         if self.poison.is_some() {
@@ -157,7 +157,7 @@ impl Recorder {
         Ok(buf)
     }
 
-    fn f32_buffer(&mut self, shape: &[usize]) -> Result<GpuBuffer<f32>> {
+    pub(crate) fn f32_buffer(&mut self, shape: &[usize]) -> Result<GpuBuffer<f32>> {
         let label = self.slot();
         let buf = self.pool.get::<f32>(&self.ctx, &label, shape)?;
         if let Some(v) = self.poison {
@@ -166,11 +166,11 @@ impl Recorder {
         Ok(buf)
     }
 
-    fn uniform<T: bytemuck::Pod>(&self, v: &T) -> UniformBuffer<T> {
+    pub(crate) fn uniform<T: bytemuck::Pod>(&self, v: &T) -> UniformBuffer<T> {
         UniformBuffer::new(&self.ctx, "nn params", v)
     }
 
-    fn dispatch_1d(
+    pub(crate) fn dispatch_1d(
         &self,
         b: &mut Batch<'_>,
         shader: &str,
@@ -640,7 +640,7 @@ impl Recorder {
     }
 }
 
-mod wgpu_binding {
+pub(crate) mod wgpu_binding {
     use dpod_gpu::GpuBuffer;
 
     use crate::Tensor;

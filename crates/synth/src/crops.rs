@@ -55,6 +55,8 @@ pub struct CropSamplerConfig {
     pub max_occlusion: f64,
     pub photometric: Photometric,
     pub modality: Modality,
+    /// Indices of the models that may be the target (empty: any); every model may occlude.
+    pub targets: Vec<usize>,
 }
 
 impl Default for CropSamplerConfig {
@@ -75,6 +77,7 @@ impl Default for CropSamplerConfig {
             max_occlusion: 0.6,
             photometric: Photometric::default(),
             modality: Modality::Rgb,
+            targets: Vec::new(),
         }
     }
 }
@@ -146,6 +149,13 @@ impl CropSampler {
         if models.is_empty() {
             return Err(SynthError::Config("no models".into()));
         }
+        if config.targets.iter().any(|&t| t >= models.len()) {
+            return Err(SynthError::Config(format!(
+                "target model indices {:?} for {} models",
+                config.targets,
+                models.len()
+            )));
+        }
         if config.size == 0 || config.distance.0 <= 0.0 || config.distance.1 < config.distance.0 {
             return Err(SynthError::Config(format!("invalid config {config:?}")));
         }
@@ -171,7 +181,11 @@ impl CropSampler {
     fn plan(&self, rng: &mut ChaCha8Rng, occluded: bool) -> Planned {
         let cfg = &self.config;
         let k = cfg.intrinsics;
-        let model = rng.random_range(0..self.models.len());
+        let model = if cfg.targets.is_empty() {
+            rng.random_range(0..self.models.len())
+        } else {
+            cfg.targets[rng.random_range(0..cfg.targets.len())]
+        };
         let m = &self.models[model];
         let rot = DMat3::from_cols_array(&random_rotation(rng)).transpose();
         let z = rng.random_range(cfg.distance.0..=cfg.distance.1);

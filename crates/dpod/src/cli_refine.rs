@@ -1,0 +1,137 @@
+//! `dpod refine`: multi-view refinement of BOP results (see `dpod::multiview`).
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use dpod::estimate::NetworksConfig;
+use dpod::geometry::{NocsFrame, Symmetries};
+use dpod::multiview::{camera_poses, refine_scene, view_sets, CameraPoses, RefineModel};
+use dpod_refine::{MultiViewRefiner, RefineConfig, ViewSampling};
+use glam::DVec3;
+
+#[derive(Args)]
+#[command(
+    after_help = "Example:\n  dpod refine --dataset demo-out/dataset --split test \
+    --models assets/demo/cenet/networks.json --estimates demo-out/results.csv \
+    --camera-poses gt:1 --views 2 --sampling furthest --out refined.csv"
+)]
+pub struct RefineArgs {
+    /// BOP dataset root.
+    #[arg(long)]
+    dataset: PathBuf,
+    #[arg(long, default_value = "test")]
+    split: String,
+    /// Only this scene.
+    #[arg(long)]
+    scene: Option<u32>,
+    /// Networks config (object id → CENet weights) giving the per-view predictions.
+    #[arg(long)]
+    models: PathBuf,
+    /// BOP results CSV with the per-view initial poses (e.g. from `dpod estimate`).
+    #[arg(long)]
+    estimates: PathBuf,
+    /// Refined results CSV.
+    #[arg(long)]
+    out: PathBuf,
+    /// Views per refinement set: 2 or 4.
+    #[arg(long, default_value_t = 2)]
+    views: usize,
+    /// closest | random | furthest cameras for each set.
+    #[arg(long, default_value = "random")]
+    sampling: String,
+    /// `scene` (cam_R_w2c / cam_t_w2c of scene_camera.json) or `gt:OBJ` (the ground-truth pose
+    /// of object OBJ in each image as the world frame, as the paper's evaluation does).
+    #[arg(long, default_value = "scene")]
+    camera_poses: String,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Iteration cap of the optimiser.
+    #[arg(long, default_value_t = 80)]
+    iterations: usize,
+}
+
+pub fn run(args: &RefineArgs) -> Result<()> {
+    if args.views == 0 {
+        bail!("--views must be at least 1");
+    }
+    let sampling = match args.sampling.as_str() {
+        "closest" => ViewSampling::Closest,
+        "random" => ViewSampling::Random(args.seed),
+        "furthest" => ViewSampling::Furthest,
+        s => bail!("--sampling must be closest, random or furthest, not {s:?}"),
+    };
+    let how = match args.camera_poses.as_str() {
+        "scene" => CameraPoses::Scene,
+        s => match s.strip_prefix("gt:").and_then(|o| o.parse().ok()) {
+            Some(o) => CameraPoses::FromGroundTruth(o),
+            None => bail!("--camera-poses must be scene or gt:OBJ, not {s:?}"),
+        },
+    };
+    let ds = dpod::data::BopDataset::open(&args.dataset)?;
+    let infos = dpod::mesh::load_models_info(&ds.models_info_path())
+        .with_context(|| format!("reading {}", ds.models_info_path().display()))?;
+    let ctx = dpod::gpu::GpuContext::shared()?;
+    let nets = NetworksConfig::load(&args.models)?;
+    let mut predictor = nets.predictor(&ctx, &infos)?;
+    predictor.check_variant(dpod::pipeline::Variant::Rgb)?;
+    let estimates = dpod::eval::load_results(&args.estimates)?;
+    let mut models = BTreeMap::new();
+    for id in nets.networks.keys() {
+        let info = &infos[id];
+        let mesh = dpod::mesh::load_mesh(&ds.model_path(*id))?;
+        let cont: Vec<([f64; 3], [f64; 3])> = info
+            .symmetries_continuous
+            .iter()
+            .map(|c| (c.axis, c.offset))
+            .collect();
+        let sym = Symmetries::from_bop(&info.symmetries_discrete, &cont)?;
+        let frame = NocsFrame::new(info.min.into(), info.size.into())?;
+        let step = mesh.positions.len().div_ceil(2000).max(1);
+        let points = mesh
+            .positions
+            .iter()
+            .step_by(step)
+            .map(|p| DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64))
+            .collect();
+        let refiner = MultiViewRefiner::new(ctx.clone(), &mesh, frame, sym, info.diameter)?;
+        models.insert(*id, RefineModel { refiner, points });
+    }
+    let cfg = RefineConfig {
+        max_iterations: args.iterations,
+        ..Default::default()
+    };
+    let scenes = match args.scene {
+        Some(s) => vec![s],
+        None => ds.scene_ids(&args.split)?,
+    };
+    let mut out = Vec::new();
+    let t0 = std::time::Instant::now();
+    let mut n_sets = 0;
+    for sid in scenes {
+        let scene = dpod::data::Scene::open(&ds, &args.split, sid)?;
+        let cams = camera_poses(&scene, how)?;
+        let ims: Vec<u32> = scene.image_ids();
+        let sets = view_sets(&ims, &cams, args.views, sampling);
+        n_sets += sets.len();
+        out.extend(refine_scene(
+            &scene,
+            sid,
+            &estimates,
+            &cams,
+            &sets,
+            &mut predictor,
+            &mut models,
+            &cfg,
+        )?);
+    }
+    dpod::eval::write_results(&args.out, &out)?;
+    println!(
+        "{} refined poses from {n_sets} sets of up to {} views in {:.1} s -> {}",
+        out.len(),
+        args.views,
+        t0.elapsed().as_secs_f64(),
+        args.out.display()
+    );
+    Ok(())
+}

@@ -1,0 +1,229 @@
+//! Poses for every image of a BOP scene: detections (ground-truth boxes or a BOP detections
+//! file) → [`Pipeline`] with trained CENets → BOP results rows with per-stage timings.
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use dpod_data::{BopDataset, Scene};
+use dpod_eval::Estimate;
+use dpod_geometry::{Camera, NocsFrame};
+use dpod_gpu::GpuContext;
+use serde::{Deserialize, Serialize};
+
+use crate::pipeline::{CenetPredictor, Detection, ImageInput, Pipeline, PoseEstimate};
+
+/// `--models CONFIG`: which trained network serves which object. Paths are relative to the
+/// file.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NetworksConfig {
+    /// Object id → CENet weights (`dpod train`'s `model.safetensors`).
+    pub networks: BTreeMap<u32, PathBuf>,
+}
+
+impl NetworksConfig {
+    pub fn load(path: &Path) -> Result<Self> {
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        let mut cfg: Self = serde_json::from_str(&text)
+            .with_context(|| format!("{}: not a networks config", path.display()))?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        for p in cfg.networks.values_mut() {
+            if p.is_relative() {
+                *p = base.join(&*p);
+            }
+        }
+        if cfg.networks.is_empty() {
+            bail!("{}: no networks", path.display());
+        }
+        Ok(cfg)
+    }
+
+    /// Loads every network onto `ctx` with the NOCS frame of its model from `models_info`.
+    pub fn predictor(
+        &self,
+        ctx: &Arc<GpuContext>,
+        infos: &BTreeMap<u32, dpod_mesh::ModelInfo>,
+    ) -> Result<CenetPredictor> {
+        let mut p = CenetPredictor::new();
+        for (id, path) in &self.networks {
+            let w = dpod_cenet::CenetWeights::load(path)?;
+            let net = dpod_cenet::Cenet::new(ctx.clone(), &w)
+                .with_context(|| format!("building the network of {}", path.display()))?;
+            let info = infos
+                .get(id)
+                .with_context(|| format!("object {id} is not in models_info.json"))?;
+            let frame = NocsFrame::new(info.min.into(), info.size.map(|s| s.max(1e-9)).into())?;
+            p.insert(*id, net, frame)?;
+        }
+        Ok(p)
+    }
+}
+
+/// Where the 2D boxes come from.
+#[derive(Clone, Debug)]
+pub enum DetectionSource {
+    /// The ground truth's `bbox_visib` (needs `scene_gt_info.json`).
+    GroundTruth,
+    /// BOP default-detections JSON (`scene_id, image_id, category_id, bbox, score`).
+    File(PathBuf),
+}
+
+#[derive(Deserialize)]
+struct BopDetection {
+    scene_id: u32,
+    image_id: u32,
+    category_id: u32,
+    bbox: [f64; 4],
+    score: f64,
+}
+
+/// Detections per (scene, image) from a BOP detections file.
+pub fn load_detections(path: &Path) -> Result<BTreeMap<(u32, u32), Vec<Detection>>> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let list: Vec<BopDetection> = serde_json::from_str(&text)
+        .with_context(|| format!("{}: not a BOP detections list", path.display()))?;
+    let mut out: BTreeMap<(u32, u32), Vec<Detection>> = BTreeMap::new();
+    for (i, d) in list.into_iter().enumerate() {
+        if !(d.bbox.iter().all(|v| v.is_finite()) && d.bbox[2] > 0.0 && d.bbox[3] > 0.0) {
+            bail!("{}: detection {i} has box {:?}", path.display(), d.bbox);
+        }
+        out.entry((d.scene_id, d.image_id))
+            .or_default()
+            .push(Detection {
+                obj_id: d.category_id,
+                bbox: d.bbox,
+                score: d.score,
+            });
+    }
+    Ok(out)
+}
+
+/// Seconds spent per stage over a run.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct StageTimes {
+    pub load: f64,
+    pub pipeline: f64,
+    pub images: usize,
+}
+
+/// One image's results.
+pub struct ImageResult {
+    pub scene_id: u32,
+    pub im_id: u32,
+    pub poses: Vec<PoseEstimate>,
+    pub seconds: f64,
+}
+
+/// Runs the pipeline on every image of `scene` (or only `images`), calling `each` after each
+/// image (progress, visualisation).
+#[allow(clippy::too_many_arguments)]
+pub fn estimate_scene(
+    pipeline: &mut Pipeline<CenetPredictor>,
+    ds: &BopDataset,
+    scene: &Scene,
+    scene_id: u32,
+    detections: &DetectionSource,
+    file_dets: Option<&BTreeMap<(u32, u32), Vec<Detection>>>,
+    times: &mut StageTimes,
+    mut each: impl FnMut(&ImageResult, &ImageInput<'_>) -> Result<()>,
+) -> Result<Vec<Estimate>> {
+    let _ = ds;
+    let mut out = Vec::new();
+    for im in scene.image_ids() {
+        let t0 = Instant::now();
+        let rgb = dpod_data::load_rgb(&scene.rgb_path(im)?)?;
+        let depth = match (pipeline.variant.needs_depth(), scene.depth_path(im)) {
+            (true, Some(p)) => Some(dpod_data::load_depth_mm(
+                &p,
+                scene.depth_scale(im).unwrap_or(1.0),
+            )?),
+            (true, None) => bail!(
+                "image {im} has no depth for the {:?} variant",
+                pipeline.variant
+            ),
+            (false, _) => None,
+        };
+        let cam = scene
+            .cameras
+            .get(&im)
+            .with_context(|| format!("image {im} has no scene_camera entry"))?;
+        let k = cam.cam_k;
+        let dets: Vec<Detection> = match detections {
+            DetectionSource::GroundTruth => {
+                let gt = scene.gt.get(&im).map(Vec::as_slice).unwrap_or_default();
+                let info = scene
+                    .gt_info
+                    .as_ref()
+                    .and_then(|g| g.get(&im))
+                    .with_context(|| {
+                        format!("image {im}: ground-truth boxes need scene_gt_info.json")
+                    })?;
+                gt.iter()
+                    .zip(info)
+                    .filter(|(g, i)| {
+                        pipeline.predictor.networks.contains_key(&g.obj_id)
+                            && i.bbox_visib[2] > 0
+                            && i.bbox_visib[3] > 0
+                    })
+                    .map(|(g, i)| Detection {
+                        obj_id: g.obj_id,
+                        bbox: i.bbox_visib.map(f64::from),
+                        score: 1.0,
+                    })
+                    .collect()
+            }
+            DetectionSource::File(_) => file_dets
+                .and_then(|d| d.get(&(scene_id, im)))
+                .map(|v| {
+                    v.iter()
+                        .filter(|d| pipeline.predictor.networks.contains_key(&d.obj_id))
+                        .copied()
+                        .collect()
+                })
+                .unwrap_or_default(),
+        };
+        let image = ImageInput {
+            width: rgb.width as usize,
+            height: rgb.height as usize,
+            rgb: &rgb.data,
+            depth: depth.as_ref().map(|d| d.data.as_slice()),
+            camera: Camera::new(k[0], k[4], k[2], k[5]),
+        };
+        let t1 = Instant::now();
+        let poses = if dets.is_empty() {
+            Vec::new()
+        } else {
+            pipeline.estimate(&image, &dets)?
+        };
+        let t2 = Instant::now();
+        times.load += (t1 - t0).as_secs_f64();
+        times.pipeline += (t2 - t1).as_secs_f64();
+        times.images += 1;
+        let seconds = (t2 - t0).as_secs_f64();
+        for p in &poses {
+            out.push(Estimate {
+                scene_id,
+                im_id: im,
+                obj_id: p.detection.obj_id,
+                score: p.score * p.detection.score,
+                r: p.pose.r_row_major(),
+                t: p.pose.t.to_array(),
+                time: seconds,
+            });
+        }
+        each(
+            &ImageResult {
+                scene_id,
+                im_id: im,
+                poses,
+                seconds,
+            },
+            &image,
+        )?;
+    }
+    Ok(out)
+}

@@ -1,0 +1,176 @@
+//! Backward of the shape-preserving and resampling ops: activations, max pool, bilinear
+//! resize, channel slices (concatenation), and in-place gradient accumulation.
+//!
+//! Every kernel gathers (one output element per invocation, fixed loop order): no atomics, so
+//! results are bit for bit reproducible.
+use dpod_gpu::Batch;
+
+use crate::error::shape_err;
+use crate::recorder::{p16, u};
+use crate::{Activation, Recorder, Result, Tensor};
+
+impl Recorder {
+    /// `dx = dy * act'(y)` from the activation's *output* `y` (ReLU: y > 0; ReLU6: 0 < y < 6;
+    /// None: dy).
+    pub fn activation_backward(
+        &mut self,
+        b: &mut Batch<'_>,
+        y: &Tensor,
+        dy: &Tensor,
+        act: Activation,
+    ) -> Result<Tensor> {
+        if y.shape() != dy.shape() {
+            return Err(shape_err(format!(
+                "activation backward: output {:?} and its gradient {:?} differ",
+                y.shape(),
+                dy.shape()
+            )));
+        }
+        let dx = self.tensor(y.shape())?;
+        let p = p16(&[u(y.len()), act.code()]);
+        self.dispatch_1d(
+            b,
+            "nn/grad/elem_act_backward.wgsl",
+            &[y.into(), dy.into(), (&dx).into()],
+            &p,
+            y.len(),
+        )?;
+        Ok(dx)
+    }
+
+    /// Channels `[c_offset, c_offset + c)` of `x` as a new tensor (backward of concatenation).
+    pub fn slice_channels(
+        &mut self,
+        b: &mut Batch<'_>,
+        x: &Tensor,
+        c_offset: usize,
+        c: usize,
+    ) -> Result<Tensor> {
+        if c_offset + c > x.c {
+            return Err(shape_err(format!(
+                "channel slice [{c_offset}, {}) of {:?}",
+                c_offset + c,
+                x.shape()
+            )));
+        }
+        let out = self.tensor([x.n, x.h, x.w, c])?;
+        let p = p16(&[u(x.pixels()), u(c), u(x.c), u(c_offset)]);
+        self.dispatch_1d(
+            b,
+            "nn/grad/elem_slice.wgsl",
+            &[x.into(), (&out).into()],
+            &p,
+            out.len(),
+        )?;
+        Ok(out)
+    }
+
+    /// dL/dx of [`Recorder::max_pool`]`(x, kernel, stride, pad)`: each window's gradient goes to
+    /// the element the forward picked (the first maximum in row-major window order).
+    pub fn max_pool_backward(
+        &mut self,
+        b: &mut Batch<'_>,
+        x: &Tensor,
+        dy: &Tensor,
+        kernel: usize,
+        stride: usize,
+        pad: usize,
+    ) -> Result<Tensor> {
+        if kernel == 0
+            || stride == 0
+            || pad > kernel / 2
+            || x.h + 2 * pad < kernel
+            || x.w + 2 * pad < kernel
+        {
+            return Err(shape_err(format!(
+                "max pool backward k {kernel} s {stride} p {pad} on {:?}",
+                x.shape()
+            )));
+        }
+        let oh = (x.h + 2 * pad - kernel) / stride + 1;
+        let ow = (x.w + 2 * pad - kernel) / stride + 1;
+        if dy.shape() != [x.n, oh, ow, x.c] {
+            return Err(shape_err(format!(
+                "max pool backward: gradient {:?} is not the output shape [{}, {oh}, {ow}, {}] \
+                 of k {kernel} s {stride} p {pad} on {:?}",
+                dy.shape(),
+                x.n,
+                x.c,
+                x.shape()
+            )));
+        }
+        let dx = self.tensor(x.shape())?;
+        let total = x.len();
+        let p = p16(&[
+            u(x.n),
+            u(x.h),
+            u(x.w),
+            u(x.c),
+            u(oh),
+            u(ow),
+            u(kernel),
+            u(stride),
+            u(pad),
+            u(total),
+        ]);
+        self.dispatch_1d(
+            b,
+            "nn/grad/elem_maxpool_backward.wgsl",
+            &[x.into(), dy.into(), (&dx).into()],
+            &p,
+            total,
+        )?;
+        Ok(dx)
+    }
+
+    /// dL/dx of [`Recorder::upsample_bilinear`] from an input of `(h, w)` to `dy`'s size.
+    pub fn upsample_bilinear_backward(
+        &mut self,
+        b: &mut Batch<'_>,
+        dy: &Tensor,
+        h: usize,
+        w: usize,
+    ) -> Result<Tensor> {
+        if h == 0 || w == 0 || dy.h == 0 || dy.w == 0 {
+            return Err(shape_err(format!(
+                "bilinear resize backward from ({h}, {w}) to {:?}: empty",
+                dy.shape()
+            )));
+        }
+        let dx = self.tensor([dy.n, h, w, dy.c])?;
+        let total = dx.len();
+        let p = p16(&[u(dy.n), u(h), u(w), u(dy.c), u(dy.h), u(dy.w), u(total)]);
+        self.dispatch_1d(
+            b,
+            "nn/grad/elem_upsample_backward.wgsl",
+            &[dy.into(), (&dx).into()],
+            &p,
+            total,
+        )?;
+        Ok(dx)
+    }
+
+    /// `acc += x` in place (same shapes): gradients of a tensor used twice.
+    pub fn add_assign(&mut self, b: &mut Batch<'_>, acc: &Tensor, x: &Tensor) -> Result<()> {
+        if acc.shape() != x.shape() {
+            return Err(shape_err(format!(
+                "add_assign of {:?} into {:?}",
+                x.shape(),
+                acc.shape()
+            )));
+        }
+        if acc.buffer().buffer() == x.buffer().buffer() {
+            return Err(shape_err(
+                "add_assign of a tensor into itself (the buffers alias)",
+            ));
+        }
+        let p = p16(&[u(x.len())]);
+        self.dispatch_1d(
+            b,
+            "nn/grad/elem_add_assign.wgsl",
+            &[acc.into(), x.into()],
+            &p,
+            x.len(),
+        )
+    }
+}

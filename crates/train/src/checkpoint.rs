@@ -1,0 +1,137 @@
+//! Checkpoints: weights (with BatchNorm running statistics), Adam moments and the step, in one
+//! safetensors file written atomically. The data stream is a function of (seed, sample index),
+//! so the step is the whole random state.
+use std::collections::HashMap;
+use std::path::Path;
+
+use dpod_cenet::{CenetConfig, CenetWeights, CONFIG_METADATA_KEY};
+use safetensors::{tensor::TensorView, Dtype, SafeTensors};
+
+use crate::TrainError;
+
+const STEP_KEY: &str = "dpod_train_step";
+const TRAIN_CONFIG_KEY: &str = "dpod_train_config";
+const M_PREFIX: &str = "adam.m/";
+const V_PREFIX: &str = "adam.v/";
+
+/// The state of a run after `step` steps.
+pub struct Checkpoint {
+    pub step: u64,
+    /// JSON of the run's [`crate::TrainConfig`] (a resume must use the same config).
+    pub train_config: String,
+    pub weights: CenetWeights,
+    /// Adam moments `(parameter name, m, v)` in the layers' GPU layout.
+    pub adam: Vec<(String, Vec<f32>, Vec<f32>)>,
+}
+
+fn f32_bytes(d: &[f32]) -> Vec<u8> {
+    d.iter().flat_map(|v| v.to_le_bytes()).collect()
+}
+
+impl Checkpoint {
+    /// Writes the checkpoint to `path` atomically (temporary file + rename).
+    pub fn save(&self, path: &Path) -> Result<(), TrainError> {
+        let mut owned: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
+        for (n, (s, d)) in &self.weights.tensors {
+            owned.push((n.clone(), s.clone(), f32_bytes(d)));
+        }
+        for (n, m, v) in &self.adam {
+            owned.push((format!("{M_PREFIX}{n}"), vec![m.len()], f32_bytes(m)));
+            owned.push((format!("{V_PREFIX}{n}"), vec![v.len()], f32_bytes(v)));
+        }
+        let mut views = Vec::new();
+        for (n, s, b) in &owned {
+            let v =
+                TensorView::new(Dtype::F32, s.clone(), b).map_err(|e| TrainError::io(path, e))?;
+            views.push((n.clone(), v));
+        }
+        let meta = HashMap::from([
+            (
+                CONFIG_METADATA_KEY.to_string(),
+                self.weights.config.to_json(),
+            ),
+            (STEP_KEY.to_string(), self.step.to_string()),
+            (TRAIN_CONFIG_KEY.to_string(), self.train_config.clone()),
+        ]);
+        let bytes =
+            safetensors::serialize(views, Some(meta)).map_err(|e| TrainError::io(path, e))?;
+        dpod_mesh::write_atomic(path, &bytes).map_err(|e| TrainError::io(path, e))
+    }
+
+    /// Reads a checkpoint written by [`Checkpoint::save`].
+    pub fn load(path: &Path) -> Result<Self, TrainError> {
+        let bytes = std::fs::read(path).map_err(|e| TrainError::io(path, e))?;
+        let (_, meta) = SafeTensors::read_metadata(&bytes).map_err(|e| TrainError::io(path, e))?;
+        let meta = meta.metadata().clone().unwrap_or_default();
+        let get = |k: &str| {
+            meta.get(k)
+                .cloned()
+                .ok_or_else(|| TrainError::io(path, format!("no {k:?} in the metadata")))
+        };
+        let config = CenetConfig::from_json(&get(CONFIG_METADATA_KEY)?)?;
+        let step: u64 = get(STEP_KEY)?
+            .parse()
+            .map_err(|e| TrainError::io(path, format!("{STEP_KEY}: {e}")))?;
+        let train_config = get(TRAIN_CONFIG_KEY)?;
+        let st = SafeTensors::deserialize(&bytes).map_err(|e| TrainError::io(path, e))?;
+        let mut weights = CenetWeights::init(&config, 0, dpod_cenet::InitMode::Kaiming)?;
+        let mut m: HashMap<String, Vec<f32>> = HashMap::new();
+        let mut v: HashMap<String, Vec<f32>> = HashMap::new();
+        let mut seen = 0;
+        for (name, view) in st.tensors() {
+            if view.dtype() != Dtype::F32 {
+                return Err(TrainError::io(path, format!("tensor {name:?} is not F32")));
+            }
+            let data: Vec<f32> = view
+                .data()
+                .chunks_exact(4)
+                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                .collect();
+            if let Some(p) = name.strip_prefix(M_PREFIX) {
+                m.insert(p.to_string(), data);
+            } else if let Some(p) = name.strip_prefix(V_PREFIX) {
+                v.insert(p.to_string(), data);
+            } else {
+                let slot = weights.tensors.get_mut(&name).ok_or_else(|| {
+                    TrainError::io(path, format!("tensor {name:?} is not part of the network"))
+                })?;
+                if slot.0 != view.shape() {
+                    return Err(TrainError::io(
+                        path,
+                        format!(
+                            "tensor {name:?} has shape {:?}, expected {:?}",
+                            view.shape(),
+                            slot.0
+                        ),
+                    ));
+                }
+                slot.1 = data;
+                seen += 1;
+            }
+        }
+        if seen != weights.tensors.len() {
+            return Err(TrainError::io(
+                path,
+                format!(
+                    "{seen} of the network's {} tensors present",
+                    weights.tensors.len()
+                ),
+            ));
+        }
+        let mut adam = Vec::new();
+        let mut names: Vec<&String> = m.keys().collect();
+        names.sort();
+        for n in names {
+            let vv = v
+                .remove(n)
+                .ok_or_else(|| TrainError::io(path, format!("no second moment for {n:?}")))?;
+            adam.push((n.clone(), m[n].clone(), vv));
+        }
+        Ok(Self {
+            step,
+            train_config,
+            weights,
+            adam,
+        })
+    }
+}

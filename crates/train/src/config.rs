@@ -1,0 +1,242 @@
+//! The training config file (JSON): what to train, on which synthetic data, for how long.
+use std::path::{Path, PathBuf};
+
+use dpod_cenet::CenetConfig;
+use serde::{Deserialize, Serialize};
+
+use crate::TrainError;
+
+/// The camera the synthetic poses are drawn for (the crops use its intrinsics scaled to the
+/// crop, exactly as inference does).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraConfig {
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+    pub width: u32,
+    pub height: u32,
+}
+
+impl Default for CameraConfig {
+    /// LM-O's camera.
+    fn default() -> Self {
+        Self {
+            fx: 572.4114,
+            fy: 573.57043,
+            cx: 325.2611,
+            cy: 242.04899,
+            width: 640,
+            height: 480,
+        }
+    }
+}
+
+/// Synthetic data ranges (paper, "Data Preparation").
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SamplerConfig {
+    pub camera: CameraConfig,
+    /// Object distance range, mm (default 350–1500).
+    pub distance: [f64; 2],
+    /// Box-side jitter as a fraction of the box (detector noise).
+    pub box_jitter: f64,
+    pub occluder_probability: f64,
+    pub max_occlusion: f64,
+}
+
+impl Default for SamplerConfig {
+    fn default() -> Self {
+        Self {
+            camera: CameraConfig::default(),
+            distance: [350.0, 1500.0],
+            box_jitter: 0.1,
+            occluder_probability: 0.5,
+            max_occlusion: 0.6,
+        }
+    }
+}
+
+fn default_gamma() -> f64 {
+    0.1
+}
+fn default_alpha() -> f64 {
+    5.0
+}
+fn default_every() -> u64 {
+    100
+}
+fn default_val_samples() -> usize {
+    32
+}
+
+/// A training run. Paths are relative to the config file's folder. The learning-rate schedule
+/// is in steps: the data is an endless synthetic stream, so the paper's epochs (×0.1 after 40,
+/// 120 and 200) become step milestones.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// BOP models folder: `obj_NNNNNN.ply` and `models_info.json`.
+    pub models: PathBuf,
+    /// The object this CENet is for (one network per object, see the crate docs).
+    pub object: u32,
+    /// Objects of the folder used as random occluders (default: all the others, or the object
+    /// itself when it is alone).
+    #[serde(default)]
+    pub occluders: Option<Vec<u32>>,
+    pub network: CenetConfig,
+    /// torchvision encoder weights (e.g. the pretrained MobileNetV2 features) to start from.
+    #[serde(default)]
+    pub pretrained_encoder: Option<PathBuf>,
+    /// A whole CENet (`model.safetensors` of an earlier run, same network config) to start
+    /// from: fine-tuning, or continuing a finished run with a new schedule.
+    #[serde(default)]
+    pub init_weights: Option<PathBuf>,
+    /// Background photos; procedural backgrounds when absent.
+    #[serde(default)]
+    pub backgrounds: Option<PathBuf>,
+    pub batch_size: usize,
+    pub steps: u64,
+    pub seed: u64,
+    /// Initial learning rate (the paper: 5e-5 with its ImageNet-initialised ResNet).
+    pub lr: f64,
+    /// Steps after which the learning rate is multiplied by `lr_gamma`.
+    #[serde(default)]
+    pub lr_milestones: Vec<u64>,
+    #[serde(default = "default_gamma")]
+    pub lr_gamma: f64,
+    /// Adam's L2 weight decay.
+    #[serde(default)]
+    pub weight_decay: f64,
+    /// Weight of the Dice mask loss (eq. 4, α = 5).
+    #[serde(default = "default_alpha")]
+    pub alpha: f64,
+    /// Tensor-name prefixes of layers kept frozen (e.g. `["conv1", "layer1"]`).
+    #[serde(default)]
+    pub frozen: Vec<String>,
+    #[serde(default = "default_every")]
+    pub validation_every: u64,
+    #[serde(default = "default_val_samples")]
+    pub validation_samples: usize,
+    #[serde(default = "default_every")]
+    pub checkpoint_every: u64,
+    #[serde(default)]
+    pub sampler: SamplerConfig,
+}
+
+impl TrainConfig {
+    /// Reads a config file, resolving its relative paths against the file's folder.
+    pub fn load(path: &Path) -> Result<Self, TrainError> {
+        let text = std::fs::read_to_string(path).map_err(|e| TrainError::io(path, e))?;
+        let mut cfg: TrainConfig = serde_json::from_str(&text)
+            .map_err(|e| TrainError::Config(format!("{}: {e}", path.display())))?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        let fix = |p: &mut PathBuf| {
+            if p.is_relative() {
+                *p = base.join(&*p);
+            }
+        };
+        fix(&mut cfg.models);
+        if let Some(p) = &mut cfg.pretrained_encoder {
+            fix(p);
+        }
+        if let Some(p) = &mut cfg.init_weights {
+            fix(p);
+        }
+        if let Some(p) = &mut cfg.backgrounds {
+            fix(p);
+        }
+        cfg.validate()
+            .map_err(|e| TrainError::Config(format!("{}: {e}", path.display())))?;
+        Ok(cfg)
+    }
+
+    /// Checks values the loop cannot run with.
+    pub fn validate(&self) -> Result<(), String> {
+        self.network.validate().map_err(|e| e.to_string())?;
+        if self.batch_size == 0 {
+            return Err("batch_size must be at least 1".into());
+        }
+        if self.steps == 0 {
+            return Err("steps must be at least 1".into());
+        }
+        if !(self.lr.is_finite() && self.lr > 0.0) {
+            return Err(format!("lr {} must be positive", self.lr));
+        }
+        if self.validation_every == 0 || self.checkpoint_every == 0 {
+            return Err("validation_every and checkpoint_every must be at least 1".into());
+        }
+        let d = self.sampler.distance;
+        if !(d[0] > 0.0 && d[1] >= d[0]) {
+            return Err(format!("sampler.distance {d:?} must be 0 < near <= far"));
+        }
+        if self.network.in_channels != 1 && self.network.in_channels != 3 {
+            return Err(format!(
+                "network.in_channels {} must be 3 (RGB) or 1 (depth)",
+                self.network.in_channels
+            ));
+        }
+        Ok(())
+    }
+
+    /// The learning rate of 1-based `step`: `lr · gamma^(milestones passed)`.
+    pub fn lr_at(&self, step: u64) -> f64 {
+        let passed = self.lr_milestones.iter().filter(|&&m| step > m).count();
+        self.lr * self.lr_gamma.powi(passed as i32)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use dpod_cenet::EncoderKind;
+
+    fn cfg() -> TrainConfig {
+        TrainConfig {
+            models: "m".into(),
+            object: 1,
+            occluders: None,
+            network: CenetConfig::small(EncoderKind::Resnet18, 0.25, 64, 32),
+            pretrained_encoder: None,
+            init_weights: None,
+            backgrounds: None,
+            batch_size: 4,
+            steps: 100,
+            seed: 0,
+            lr: 1e-3,
+            lr_milestones: vec![40, 120, 200],
+            lr_gamma: 0.1,
+            weight_decay: 0.0,
+            alpha: 5.0,
+            frozen: vec![],
+            validation_every: 10,
+            validation_samples: 8,
+            checkpoint_every: 10,
+            sampler: SamplerConfig::default(),
+        }
+    }
+
+    #[test]
+    fn the_step_schedule_drops_tenfold_after_each_milestone() {
+        let c = cfg();
+        assert_eq!(c.lr_at(1), 1e-3);
+        assert_eq!(c.lr_at(40), 1e-3);
+        assert!((c.lr_at(41) - 1e-4).abs() < 1e-12);
+        assert!((c.lr_at(121) - 1e-5).abs() < 1e-13);
+        assert!((c.lr_at(500) - 1e-6).abs() < 1e-14);
+    }
+
+    #[test]
+    fn configs_round_trip_and_reject_bad_values_and_unknown_keys() {
+        let c = cfg();
+        let json = serde_json::to_string(&c).unwrap();
+        let back: TrainConfig = serde_json::from_str(&json).unwrap();
+        assert_eq!(back, c);
+        let mut bad = c.clone();
+        bad.batch_size = 0;
+        assert!(bad.validate().unwrap_err().contains("batch_size"));
+        let typo = json.replace("\"batch_size\"", "\"batchsize\"");
+        assert!(serde_json::from_str::<TrainConfig>(&typo).is_err());
+    }
+}

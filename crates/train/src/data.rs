@@ -1,0 +1,99 @@
+//! The synthetic data of a run: models from a BOP models folder and the crop sampler settings.
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use dpod_geometry::Symmetries;
+use dpod_mesh::ModelInfo;
+use dpod_render::{Intrinsics, NocsFrame};
+use dpod_synth::{CropSamplerConfig, Modality, SynthModel};
+
+use crate::{TrainConfig, TrainError};
+
+/// One object of a models folder: its mesh, `models_info.json` entry and sampler model.
+pub struct LoadedModel {
+    pub id: u32,
+    pub info: ModelInfo,
+    pub model: SynthModel,
+}
+
+/// Loads `obj_{id:06}.ply` for each id of `ids` from `dir` with its `models_info.json` entry
+/// (computed from the mesh when the file or the entry is missing).
+pub fn load_synth_models(dir: &Path, ids: &[u32]) -> Result<Vec<LoadedModel>, TrainError> {
+    let info_path = dir.join("models_info.json");
+    let infos: BTreeMap<u32, ModelInfo> = if info_path.exists() {
+        dpod_mesh::load_models_info(&info_path).map_err(|e| TrainError::io(&info_path, e))?
+    } else {
+        BTreeMap::new()
+    };
+    let mut out = Vec::new();
+    for &id in ids {
+        let path = dir.join(format!("obj_{id:06}.ply"));
+        let mesh = dpod_mesh::load_mesh(&path).map_err(|e| TrainError::io(&path, e))?;
+        let info = infos
+            .get(&id)
+            .cloned()
+            .unwrap_or_else(|| ModelInfo::from_mesh(&mesh));
+        let cont: Vec<([f64; 3], [f64; 3])> = info
+            .symmetries_continuous
+            .iter()
+            .map(|c| (c.axis, c.offset))
+            .collect();
+        let symmetries = Symmetries::from_bop(&info.symmetries_discrete, &cont)
+            .map_err(|e| TrainError::io(&info_path, format!("symmetries of object {id}: {e}")))?;
+        let model = SynthModel {
+            mesh,
+            frame: NocsFrame {
+                min: info.min,
+                size: info.size.map(|s| if s > 0.0 { s } else { 1.0 }),
+            },
+            symmetries,
+        };
+        out.push(LoadedModel { id, info, model });
+    }
+    Ok(out)
+}
+
+/// Every `obj_NNNNNN.ply` id in `dir`, ascending.
+pub(crate) fn model_ids(dir: &Path) -> Result<Vec<u32>, TrainError> {
+    let mut ids = Vec::new();
+    for e in std::fs::read_dir(dir).map_err(|e| TrainError::io(dir, e))? {
+        let e = e.map_err(|e| TrainError::io(dir, e))?;
+        let name = e.file_name().to_string_lossy().to_string();
+        if let Some(id) = name
+            .strip_prefix("obj_")
+            .and_then(|s| s.strip_suffix(".ply"))
+            .and_then(|s| s.parse::<u32>().ok())
+        {
+            ids.push(id);
+        }
+    }
+    ids.sort_unstable();
+    Ok(ids)
+}
+
+/// The crop sampler settings of a run.
+pub fn sampler_config(cfg: &TrainConfig) -> CropSamplerConfig {
+    let s = &cfg.sampler;
+    CropSamplerConfig {
+        size: cfg.network.input_size as u32,
+        intrinsics: Intrinsics {
+            fx: s.camera.fx,
+            fy: s.camera.fy,
+            cx: s.camera.cx,
+            cy: s.camera.cy,
+        },
+        image_size: (s.camera.width, s.camera.height),
+        distance: (s.distance[0], s.distance[1]),
+        box_jitter: s.box_jitter,
+        occluder_probability: s.occluder_probability,
+        max_occlusion: s.max_occlusion,
+        modality: if cfg.network.in_channels == 1 {
+            Modality::Depth
+        } else {
+            Modality::Rgb
+        },
+        // The run's object is model 0 (see `trainer`); the others only occlude.
+        targets: vec![0],
+        ..Default::default()
+    }
+}

@@ -1,0 +1,56 @@
+//! Training CENet from CAD models alone (paper, "Data Preparation" and "Implementation
+//! Details"): synthetic crops rendered on the GPU by `dpod-synth` stream into
+//! [`dpod_cenet::TrainableCenet`] steps (loss of eq. 4, Adam, step schedule); a fixed
+//! synthetic validation set is scored every N steps (mask IoU, median correspondence error in
+//! mm, ADD(-S) recall with PnP-RANSAC); checkpoints hold weights, Adam moments and the step and
+//! are written atomically, so a killed run resumes to bit-identical weights.
+//!
+//! **One CENet per object.** The paper's networks are per object; a shared network with
+//! per-object heads would save encoder time at inference when one image holds many objects,
+//! but on the 2-core CPU training time is per sample either way, per-object runs can be
+//! scheduled independently (and in parallel on a GPU), and adding an object never disturbs
+//! the others' weights.
+//!
+//! Output folder of a run: `config.json` (the resolved config), `checkpoint.safetensors`,
+//! `log.csv` (one row per step; validation columns filled where validated), `curves.png`,
+//! `validation.json` (the latest metrics) and `model.safetensors` (the final weights, which
+//! `dpod_cenet::CenetWeights::load` reads).
+mod checkpoint;
+mod config;
+mod data;
+mod log;
+mod trainer;
+mod validate;
+
+pub use checkpoint::Checkpoint;
+pub use config::{CameraConfig, SamplerConfig, TrainConfig};
+pub use data::{load_synth_models, sampler_config};
+pub use log::{LogRow, TrainLog};
+pub use trainer::{train, TrainOptions, TrainSummary};
+pub use validate::{validate, ValidationMetrics};
+
+use std::path::Path;
+
+/// Errors of a training run; each names the file or setting at fault.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    #[error("config: {0}")]
+    Config(String),
+    #[error("{path}: {message}")]
+    File { path: String, message: String },
+    #[error(transparent)]
+    Net(#[from] dpod_cenet::NetError),
+    #[error(transparent)]
+    Synth(#[from] dpod_synth::SynthError),
+    #[error(transparent)]
+    Gpu(#[from] dpod_gpu::GpuError),
+}
+
+impl TrainError {
+    pub(crate) fn io(path: &Path, e: impl std::fmt::Display) -> Self {
+        TrainError::File {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        }
+    }
+}

@@ -1,0 +1,306 @@
+//! The training loop (see the crate docs).
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use dpod_cenet::{Cenet, CenetWeights, InitMode, TrainTargets, TrainableCenet};
+use dpod_geometry::{Camera, NocsFrame, PointSet};
+use dpod_gpu::GpuContext;
+use dpod_nn::AdamConfig;
+use dpod_synth::{Backgrounds, CropSample, CropSampler};
+use glam::DVec3;
+
+use crate::data::{load_synth_models, model_ids, sampler_config};
+use crate::validate::ValidationObject;
+use crate::{validate, Checkpoint, LogRow, TrainConfig, TrainError, TrainLog, ValidationMetrics};
+
+/// Seed offset of the fixed validation set (disjoint from the training stream's seed).
+const VALIDATION_SEED: u64 = 0x005e_ed0f_7a11_da7e;
+/// Vertices used for ADD(-S) in validation.
+const ADD_POINTS: usize = 2000;
+
+/// How to run [`train`].
+#[derive(Clone, Debug)]
+pub struct TrainOptions {
+    /// The run's output folder (created).
+    pub out: PathBuf,
+    /// Continue from `out/checkpoint.safetensors` (the config must be the same).
+    pub resume: bool,
+    /// Stop after this step, as if killed there: nothing is saved beyond the last scheduled
+    /// checkpoint (tests of resuming). The config's `steps` still defines the schedule.
+    pub stop_after: Option<u64>,
+    /// Draw a progress bar on stderr.
+    pub progress: bool,
+}
+
+/// What a run did.
+#[derive(Clone, Debug)]
+pub struct TrainSummary {
+    /// Last step done.
+    pub step: u64,
+    /// Steps done by this call (after a resume: those after the checkpoint).
+    pub steps_run: u64,
+    /// Training samples per second of this call's steps (data generation included).
+    pub samples_per_s: f64,
+    /// Losses of the first and the last step of the whole run.
+    pub first_loss: f64,
+    pub last_loss: f64,
+    /// Mean loss over the run's first and last `min(20, steps / 5)` steps.
+    pub first_mean_loss: f64,
+    pub last_mean_loss: f64,
+    pub validation: Option<ValidationMetrics>,
+    pub model: PathBuf,
+}
+
+/// Runs (or resumes) the training described by `cfg` on `ctx`.
+pub fn train(
+    ctx: Arc<GpuContext>,
+    cfg: &TrainConfig,
+    opts: &TrainOptions,
+) -> Result<TrainSummary, TrainError> {
+    cfg.validate().map_err(TrainError::Config)?;
+    std::fs::create_dir_all(&opts.out).map_err(|e| TrainError::io(&opts.out, e))?;
+    let cfg_json = serde_json::to_string_pretty(cfg).expect("config serialises");
+    let ckpt_path = opts.out.join("checkpoint.safetensors");
+    let log_path = opts.out.join("log.csv");
+
+    // Models: the object first (the sampler's target), then the occluders.
+    let mut ids = vec![cfg.object];
+    let occluders = match &cfg.occluders {
+        Some(o) => o.clone(),
+        None => model_ids(&cfg.models)?,
+    };
+    ids.extend(occluders.into_iter().filter(|&i| i != cfg.object));
+    let loaded = load_synth_models(&cfg.models, &ids)?;
+    let target = &loaded[0];
+    let frame = NocsFrame::new(
+        DVec3::from_array(target.model.frame.min),
+        DVec3::from_array(target.model.frame.size),
+    )
+    .map_err(|e| TrainError::Config(format!("object {}: {e}", cfg.object)))?;
+    let step_k = target
+        .model
+        .mesh
+        .positions
+        .len()
+        .div_ceil(ADD_POINTS)
+        .max(1);
+    let points: Vec<DVec3> = target
+        .model
+        .mesh
+        .positions
+        .iter()
+        .step_by(step_k)
+        .map(|p| DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64))
+        .collect();
+    let points = PointSet::new(points)
+        .map_err(|e| TrainError::Config(format!("object {} vertices: {e}", cfg.object)))?;
+    let symmetric = !target.model.symmetries.is_empty();
+    let diameter = target.info.diameter;
+    let cam = &cfg.sampler.camera;
+    let camera = Camera::new(cam.fx, cam.fy, cam.cx, cam.cy);
+
+    let backgrounds = match &cfg.backgrounds {
+        Some(d) => Backgrounds::from_dir(d)?,
+        None => Backgrounds::procedural(),
+    };
+    let models = loaded.into_iter().map(|l| l.model).collect();
+    let mut sampler = CropSampler::new(ctx.clone(), models, backgrounds, sampler_config(cfg))?;
+    let val_set: Vec<CropSample> =
+        sampler.sample(cfg.seed ^ VALIDATION_SEED, 0, cfg.validation_samples)?;
+
+    // The network: fresh, pretrained encoder, or the checkpoint.
+    let (weights, start, adam_state, mut log) = if opts.resume {
+        let ck = Checkpoint::load(&ckpt_path)?;
+        if ck.train_config != cfg_json {
+            return Err(TrainError::Config(format!(
+                "{} was written by a different config; resume needs the same one",
+                ckpt_path.display()
+            )));
+        }
+        let mut log = if log_path.exists() {
+            TrainLog::load(&log_path)?
+        } else {
+            TrainLog::default()
+        };
+        log.truncate_after(ck.step);
+        (ck.weights, ck.step, Some(ck.adam), log)
+    } else {
+        let mut w = match &cfg.init_weights {
+            Some(p) => {
+                let w = CenetWeights::load(p)?;
+                if w.config != cfg.network {
+                    return Err(TrainError::Config(format!(
+                        "init_weights {} has network {:?}, the config asks for {:?}",
+                        p.display(),
+                        w.config,
+                        cfg.network
+                    )));
+                }
+                w
+            }
+            None => CenetWeights::init(&cfg.network, cfg.seed, InitMode::Kaiming)?,
+        };
+        if let Some(p) = &cfg.pretrained_encoder {
+            w.load_encoder(p)?;
+        }
+        (w, 0, None, TrainLog::default())
+    };
+    let mut net = TrainableCenet::new(ctx.clone(), &weights)?;
+    if let Some(a) = &adam_state {
+        net.set_optimizer_state(a)?;
+    }
+    let frozen = net.freeze(&cfg.frozen);
+    if !cfg.frozen.is_empty() && frozen == 0 {
+        return Err(TrainError::Config(format!(
+            "frozen prefixes {:?} match no layer",
+            cfg.frozen
+        )));
+    }
+    std::fs::write(opts.out.join("config.json"), &cfg_json)
+        .map_err(|e| TrainError::io(&opts.out.join("config.json"), e))?;
+
+    let adam = AdamConfig {
+        weight_decay: cfg.weight_decay as f32,
+        ..Default::default()
+    };
+    let end = opts.stop_after.map_or(cfg.steps, |s| s.min(cfg.steps));
+    let bar = progress_bar(opts.progress, start, cfg.steps);
+    let bs = cfg.batch_size;
+    let started = Instant::now();
+    let mut last_val = log.rows.iter().rev().find_map(|r| r.validation);
+    let mut step = start;
+    while step < end {
+        step += 1;
+        let t0 = Instant::now();
+        let samples = sampler.sample(cfg.seed, (step - 1) * bs as u64, bs)?;
+        let input: Vec<f32> = samples
+            .iter()
+            .flat_map(|s| s.input.iter().copied())
+            .collect();
+        let mask: Vec<bool> = samples
+            .iter()
+            .flat_map(|s| s.mask.iter().copied())
+            .collect();
+        let nocs: Vec<[f32; 3]> = samples
+            .iter()
+            .flat_map(|s| s.nocs.iter().copied())
+            .collect();
+        let lr = cfg.lr_at(step);
+        let loss = net.train_step(
+            &input,
+            bs,
+            &TrainTargets {
+                mask: &mask,
+                nocs: &nocs,
+            },
+            cfg.alpha as f32,
+            &adam,
+            lr as f32,
+            step,
+        )?;
+        if !loss.total.is_finite() {
+            return Err(TrainError::Config(format!(
+                "the loss is {} at step {step}; lower lr ({lr})",
+                loss.total
+            )));
+        }
+        let mut row = LogRow {
+            step,
+            loss: loss.total,
+            dice: loss.dice,
+            ce: loss.ce,
+            lr,
+            samples_per_s: bs as f64 / t0.elapsed().as_secs_f64(),
+            validation: None,
+        };
+        let last = step == cfg.steps;
+        if step % cfg.validation_every == 0 || last {
+            let w = net.export()?;
+            let mut inf = Cenet::new(ctx.clone(), &w)?;
+            let obj = ValidationObject {
+                frame,
+                points: &points,
+                diameter,
+                symmetric,
+                camera,
+            };
+            let m = validate(&mut inf, &val_set, &obj)?;
+            row.validation = Some(m);
+            last_val = Some(m);
+            let json = serde_json::to_string_pretty(&serde_json::json!({
+                "step": step,
+                "metrics": m,
+            }))
+            .expect("metrics serialise");
+            let p = opts.out.join("validation.json");
+            dpod_mesh::write_atomic(&p, json.as_bytes()).map_err(|e| TrainError::io(&p, e))?;
+        }
+        log.rows.push(row);
+        if let Some(b) = &bar {
+            b.set_position(step);
+            let v = last_val.map_or(String::new(), |v| {
+                format!(" | val iou {:.3} add {:.2}", v.mask_iou, v.add_recall)
+            });
+            b.set_message(format!("loss {:.4}{v}", loss.total));
+        }
+        if step % cfg.checkpoint_every == 0 || step == cfg.steps {
+            save_checkpoint(&net, step, &cfg_json, &ckpt_path)?;
+            log.save(&log_path)?;
+            log.plot(&opts.out.join("curves.png"))?;
+        }
+    }
+    if let Some(b) = &bar {
+        b.finish();
+    }
+    let model = opts.out.join("model.safetensors");
+    if step == cfg.steps {
+        let w = net.export()?;
+        w.save(&model)?;
+    }
+    let steps_run = step - start;
+    let k = (log.rows.len() / 5).clamp(1, 20);
+    let mean = |r: &[LogRow]| r.iter().map(|r| r.loss).sum::<f64>() / r.len().max(1) as f64;
+    Ok(TrainSummary {
+        step,
+        steps_run,
+        samples_per_s: (steps_run as usize * bs) as f64 / started.elapsed().as_secs_f64(),
+        first_loss: log.rows.first().map_or(f64::NAN, |r| r.loss),
+        last_loss: log.rows.last().map_or(f64::NAN, |r| r.loss),
+        first_mean_loss: mean(&log.rows[..k.min(log.rows.len())]),
+        last_mean_loss: mean(&log.rows[log.rows.len().saturating_sub(k)..]),
+        validation: last_val,
+        model,
+    })
+}
+
+fn save_checkpoint(
+    net: &TrainableCenet,
+    step: u64,
+    cfg_json: &str,
+    path: &Path,
+) -> Result<(), TrainError> {
+    Checkpoint {
+        step,
+        train_config: cfg_json.to_string(),
+        weights: net.export()?,
+        adam: net.optimizer_state()?,
+    }
+    .save(path)
+}
+
+fn progress_bar(show: bool, start: u64, total: u64) -> Option<indicatif::ProgressBar> {
+    if !show {
+        return None;
+    }
+    let b = indicatif::ProgressBar::new(total);
+    b.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:30}] {pos}/{len} steps {per_sec} eta {eta} {msg}",
+        )
+        .expect("valid template")
+        .progress_chars("=> "),
+    );
+    b.set_position(start);
+    Some(b)
+}

@@ -1,0 +1,50 @@
+//! End to end with the shipped demo model: a `dpod synth` scene of the demo object → crops →
+//! the bundled CENet → PnP-RANSAC (RGB) or Kabsch-RANSAC on the depth (RGB + D-Kabsch) → BOP
+//! results → `dpod eval`, as `dpod demo` runs it. The floors sit just below what the shipped
+//! model measured on this scene (8 images, 16 instances, seed 101): RGB ADD(-S) recall 0.062
+//! (1 of 16) and AR 0.488; RGB + D-Kabsch ADD(-S) 1.000 and AR 0.924 (see
+//! `assets/demo/cenet/README.md`).
+use std::path::PathBuf;
+
+use dpod::demo::{default_config, run_demo};
+use dpod::pipeline::Variant;
+use dpod_tests::gpu;
+
+fn root() -> PathBuf {
+    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
+}
+
+#[test]
+fn the_shipped_demo_model_finds_the_demo_object() {
+    let ctx = gpu();
+    for (variant, add_floor, ar_floor) in
+        [(Variant::Rgb, 0.05, 0.4), (Variant::RgbDKabsch, 0.85, 0.8)]
+    {
+        let mut cfg = default_config(&root());
+        cfg.out =
+            std::env::temp_dir().join(format!("dpod-demo-test-{variant:?}-{}", std::process::id()));
+        cfg.images = 8;
+        cfg.seed = 101;
+        cfg.variant = variant;
+        let r = run_demo(&ctx, &cfg).unwrap();
+        let posed = r.instances.iter().filter(|i| i.errors.is_some()).count();
+        eprintln!(
+            "{variant:?}: ADD(-S) recall {:.3}, AR {:.3}, {posed}/{} instances posed",
+            r.report.add_recall,
+            r.report.ar,
+            r.instances.len()
+        );
+        assert!(
+            r.report.add_recall >= add_floor,
+            "{variant:?}: ADD(-S) recall {} below the floor {add_floor}",
+            r.report.add_recall
+        );
+        assert!(
+            r.report.ar >= ar_floor,
+            "{variant:?}: AR {} below the floor {ar_floor}",
+            r.report.ar
+        );
+        assert_eq!(r.overlays.len(), cfg.images);
+        let _ = std::fs::remove_dir_all(&cfg.out);
+    }
+}
