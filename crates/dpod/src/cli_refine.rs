@@ -12,9 +12,13 @@ use glam::DVec3;
 
 #[derive(Args)]
 #[command(
-    after_help = "Example:\n  dpod refine --dataset demo-out/dataset --split test \
-    --models assets/demo/cenet/networks.json --estimates demo-out/results.csv \
-    --camera-poses gt:1 --views 2 --sampling furthest --out refined.csv"
+    after_help = "Example (a static multi-view scene of the demo object):\n  \
+    dpod synth --models assets/demo/models --out /tmp/seq --images 6 --objects-per-image 1 \
+    --static-scene 30\n  \
+    dpod estimate --dataset /tmp/seq --models assets/demo/cenet/networks.json --out /tmp/est.csv\n  \
+    dpod refine --dataset /tmp/seq --models assets/demo/cenet/networks.json \
+    --estimates /tmp/est.csv --views 2 --sampling random --out /tmp/refined.csv\n  \
+    dpod eval --dataset /tmp/seq --split test --results /tmp/refined.csv --out /tmp/eval.json"
 )]
 pub struct RefineArgs {
     /// BOP dataset root.

@@ -34,6 +34,10 @@ pub struct SynthArgs {
     /// Folder of background photos (e.g. ../shared/data/backgrounds); procedural otherwise.
     #[arg(long)]
     backgrounds: Option<PathBuf>,
+    /// One static scene for all images, the camera rotated about it by up to DEG degrees
+    /// (a calibrated multi-view sequence: scene_camera.json gets cam_R_w2c / cam_t_w2c).
+    #[arg(long, value_name = "DEG")]
+    static_scene: Option<f64>,
 }
 
 /// Reads every `obj_NNNNNN.ply` of a folder, with `models_info.json` when present.
@@ -85,6 +89,7 @@ pub fn run(args: &SynthArgs) -> Result<()> {
         objects_per_image: args.objects_per_image,
         seed: args.seed,
         backgrounds: args.backgrounds.clone(),
+        static_scene_max_angle: args.static_scene,
         ..Default::default()
     };
     let started = std::time::Instant::now();

@@ -86,7 +86,8 @@ pub struct RefineModel {
 }
 
 /// Refines `estimates` (BOP rows of `scene`) in sets of views; returns the refined rows (one
-/// per object and view of a set where any view had an estimate) and the number of sets.
+/// per object and view of a set where any view had an estimate; a set the refiner fails on
+/// keeps its per-view estimates).
 #[allow(clippy::too_many_arguments)]
 pub fn refine_scene(
     scene: &Scene,
@@ -172,7 +173,13 @@ pub fn refine_scene(
             let r = match model.refiner.refine(&views, cfg) {
                 Ok(r) => r,
                 Err(e) => {
+                    // Unrefined: the per-view estimates go through unchanged.
                     log::info!("object {obj} in views {ims:?}: not refined ({e})");
+                    out.extend(
+                        set.iter()
+                            .filter_map(|im| best.get(&(*im, obj)))
+                            .map(|e| (*e).clone()),
+                    );
                     continue;
                 }
             };

@@ -14,11 +14,13 @@ use dpod_data::{
     CameraInfo, DepthImage, GtInfo, GtPose, RgbImage, SceneCamera, SceneCameras, SceneGt,
     SceneGtInfo, TestTarget,
 };
+use dpod_geometry::Pose;
 use dpod_mesh::{Mesh, ModelInfo};
 use dpod_render::{
     gt_info, Intrinsics, Light, MeshStore, RenderInstance, RenderOptions, Renderer, View, NO_HIT,
 };
 use dpod_synth::{random_rotation, Backgrounds};
+use glam::{DMat3, DVec3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -35,6 +37,11 @@ pub struct SynthConfig {
     pub seed: u64,
     /// Folder of background photos (JPEG/PNG, searched recursively); `None`: procedural.
     pub backgrounds: Option<PathBuf>,
+    /// One static scene seen by every image (a multi-view sequence for the refiner): the
+    /// objects are placed once, in image 0's camera frame (the world frame), and image i's
+    /// camera is rotated about the scene centre by up to this many degrees;
+    /// `scene_camera.json` gets `cam_R_w2c` / `cam_t_w2c`. `None`: independent images.
+    pub static_scene_max_angle: Option<f64>,
 }
 
 impl Default for SynthConfig {
@@ -54,6 +61,7 @@ impl Default for SynthConfig {
             distance: (500.0, 1000.0),
             seed: 0,
             backgrounds: None,
+            static_scene_max_angle: None,
         }
     }
 }
@@ -185,7 +193,40 @@ pub fn synthesize(
         // One stream per image: image i does not depend on how many came before.
         let mut rng =
             ChaCha8Rng::seed_from_u64(cfg.seed ^ (im as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15));
-        let placed = place_objects(&mut rng, cfg, &ids, infos, &mesh_index);
+        let (placed, w2c) = match cfg.static_scene_max_angle {
+            None => (place_objects(&mut rng, cfg, &ids, infos, &mesh_index), None),
+            Some(max_deg) => {
+                let mut first = ChaCha8Rng::seed_from_u64(cfg.seed);
+                let world = place_objects(&mut first, cfg, &ids, infos, &mesh_index);
+                let c = world.iter().fold(DVec3::ZERO, |a, (_, i)| {
+                    a + DVec3::from_array(i.translation)
+                }) / world.len().max(1) as f64;
+                let r = if im == 0 {
+                    DMat3::IDENTITY
+                } else {
+                    let axis = DVec3::new(
+                        rng.random_range(-1.0..1.0),
+                        rng.random_range(-1.0..1.0),
+                        rng.random_range(-1.0..1.0),
+                    )
+                    .normalize_or(DVec3::X);
+                    DMat3::from_axis_angle(axis, rng.random_range(0.0..max_deg).to_radians())
+                };
+                // x_cam = R (x_world - c) + c.
+                let w2c = Pose::new(r, c - r * c);
+                let moved = world
+                    .into_iter()
+                    .map(|(id, mut inst)| {
+                        let p =
+                            w2c.compose(&Pose::from_row_major(&inst.rotation, &inst.translation));
+                        inst.rotation = p.r_row_major();
+                        inst.translation = p.t.to_array();
+                        (id, inst)
+                    })
+                    .collect();
+                (moved, Some(w2c))
+            }
+        };
         let mut view = View::new(k, w, h);
         view.light = Light {
             direction: [
@@ -279,8 +320,8 @@ pub fn synthesize(
             SceneCamera {
                 cam_k: [k.fx, 0.0, k.cx, 0.0, k.fy, k.cy, 0.0, 0.0, 1.0],
                 depth_scale: 1.0,
-                cam_r_w2c: None,
-                cam_t_w2c: None,
+                cam_r_w2c: w2c.map(|p| p.r_row_major()),
+                cam_t_w2c: w2c.map(|p| p.t.to_array()),
             },
         );
         gts.insert(im_id, gt);

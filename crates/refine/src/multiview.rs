@@ -351,6 +351,15 @@ impl MultiViewRefiner {
             let mut grad = [0.0; 9];
             grad[..6].copy_from_slice(&g_a);
             grad[6..].copy_from_slice(&g_t.to_array());
+            if !grad.iter().all(|g| g.is_finite()) {
+                // A degenerate render (e.g. the object leaving a view): no step, smaller
+                // steps from here on.
+                halved += 1;
+                if halved > cfg.halvings {
+                    break;
+                }
+                continue;
+            }
             let decay = 0.5f64.powi(halved as i32);
             let lrs = [cfg.lr_rotation * decay, cfg.lr_translation * decay];
             let step = adam.step(&grad, |k| if k < 6 { lrs[0] } else { lrs[1] });
