@@ -3,12 +3,19 @@
 //! results → `dpod eval`, as `dpod demo` runs it. The floors sit just below what the shipped
 //! model measured on this scene (8 images, 16 instances, seed 101): RGB ADD(-S) recall 0.062
 //! (1 of 16) and AR 0.488; RGB + D-Kabsch ADD(-S) 1.000 and AR 0.924 (see
-//! `assets/demo/cenet/README.md`).
+//! `assets/demo/cenet/README.md`). With point-to-plane ICP against the rendered depth
+//! (`--refine icp`) the same scene measured RGB ADD(-S) 0.438 / AR 0.507 and RGB + D-Kabsch
+//! ADD(-S) 1.000 / AR 0.996.
 use std::path::PathBuf;
 
 use dpod::demo::{default_config, run_demo};
 use dpod::pipeline::Variant;
 use dpod_tests::gpu;
+
+const ICP_RGB_ADD_FLOOR: f64 = 0.3;
+const ICP_RGB_AR_FLOOR: f64 = 0.45;
+const ICP_DKABSCH_ADD_FLOOR: f64 = 0.95;
+const ICP_DKABSCH_AR_FLOOR: f64 = 0.95;
 
 fn root() -> PathBuf {
     PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
@@ -17,31 +24,42 @@ fn root() -> PathBuf {
 #[test]
 fn the_shipped_demo_model_finds_the_demo_object() {
     let ctx = gpu();
-    for (variant, add_floor, ar_floor) in
-        [(Variant::Rgb, 0.05, 0.4), (Variant::RgbDKabsch, 0.85, 0.8)]
-    {
+    for (variant, icp, add_floor, ar_floor) in [
+        (Variant::Rgb, false, 0.05, 0.4),
+        (Variant::RgbDKabsch, false, 0.85, 0.8),
+        (Variant::Rgb, true, ICP_RGB_ADD_FLOOR, ICP_RGB_AR_FLOOR),
+        (
+            Variant::RgbDKabsch,
+            true,
+            ICP_DKABSCH_ADD_FLOOR,
+            ICP_DKABSCH_AR_FLOOR,
+        ),
+    ] {
         let mut cfg = default_config(&root());
-        cfg.out =
-            std::env::temp_dir().join(format!("dpod-demo-test-{variant:?}-{}", std::process::id()));
+        cfg.out = std::env::temp_dir().join(format!(
+            "dpod-demo-test-{variant:?}-{icp}-{}",
+            std::process::id()
+        ));
         cfg.images = 8;
         cfg.seed = 101;
         cfg.variant = variant;
+        cfg.icp = icp;
         let r = run_demo(&ctx, &cfg).unwrap();
         let posed = r.instances.iter().filter(|i| i.errors.is_some()).count();
         eprintln!(
-            "{variant:?}: ADD(-S) recall {:.3}, AR {:.3}, {posed}/{} instances posed",
+            "{variant:?} (ICP {icp}): ADD(-S) recall {:.3}, AR {:.3}, {posed}/{} instances posed",
             r.report.add_recall,
             r.report.ar,
             r.instances.len()
         );
         assert!(
             r.report.add_recall >= add_floor,
-            "{variant:?}: ADD(-S) recall {} below the floor {add_floor}",
+            "{variant:?} (ICP {icp}): ADD(-S) recall {} below the floor {add_floor}",
             r.report.add_recall
         );
         assert!(
             r.report.ar >= ar_floor,
-            "{variant:?}: AR {} below the floor {ar_floor}",
+            "{variant:?} (ICP {icp}): AR {} below the floor {ar_floor}",
             r.report.ar
         );
         assert_eq!(r.overlays.len(), cfg.images);

@@ -51,7 +51,7 @@ fn joint_refinement_improves_the_demo_models_per_view_poses() {
         &ds,
         &scene,
         0,
-        &DetectionSource::GroundTruth,
+        &mut DetectionSource::GroundTruth,
         None,
         &mut times,
         |_, _| Ok(()),

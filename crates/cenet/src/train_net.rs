@@ -6,8 +6,8 @@ use std::sync::Arc;
 
 use dpod_gpu::{Batch, GpuBuffer, GpuContext};
 use dpod_nn::{
-    Activation, AdamConfig, AdamState, BatchNorm, Conv2d, ConvId, ConvSpec, InstanceNorm, Params,
-    Recorder, Tape, Tensor, Var,
+    Activation, AdamConfig, BatchNorm, Conv2d, ConvId, ConvSpec, InstanceNorm, Params, Recorder,
+    Tape, Tensor, Var,
 };
 
 use crate::layout::{ConvDesc, EncoderLayout, Layout, MOBILENET_SKIPS};
@@ -87,8 +87,7 @@ pub struct StepLoss {
     pub ce: [f64; 3],
 }
 
-/// Adam moments by parameter name: `(name, m, v)` in the layers' GPU layout.
-pub type AdamMoments = Vec<(String, Vec<f32>, Vec<f32>)>;
+pub use dpod_nn::AdamMoments;
 
 /// A CENet with trainable parameters on the GPU.
 pub struct TrainableCenet {
@@ -471,14 +470,7 @@ impl TrainableCenet {
 
     /// Adam moments of every parameter, by parameter name (checkpoints).
     pub fn optimizer_state(&self) -> Result<AdamMoments, NetError> {
-        self.params
-            .all()
-            .into_iter()
-            .map(|(p, _)| {
-                let (m, v) = p.adam.read(&self.ctx)?;
-                Ok((p.name.clone(), m, v))
-            })
-            .collect()
+        Ok(self.params.optimizer_state(&self.ctx)?)
     }
 
     /// Restores Adam moments saved by [`TrainableCenet::optimizer_state`]; every parameter must
@@ -487,41 +479,7 @@ impl TrainableCenet {
         &mut self,
         state: &[(String, Vec<f32>, Vec<f32>)],
     ) -> Result<(), NetError> {
-        let by_name: std::collections::HashMap<&str, (&Vec<f32>, &Vec<f32>)> =
-            state.iter().map(|(n, m, v)| (n.as_str(), (m, v))).collect();
-        let ctx = self.ctx.clone();
-        let set = |p: &mut dpod_nn::Param| -> Result<(), NetError> {
-            let (m, v) = by_name
-                .get(p.name.as_str())
-                .ok_or_else(|| NetError::Weights(format!("optimiser state lacks {:?}", p.name)))?;
-            if m.len() != p.len() || v.len() != p.len() {
-                return Err(NetError::Weights(format!(
-                    "optimiser state of {:?} has {} values, the parameter {}",
-                    p.name,
-                    m.len(),
-                    p.len()
-                )));
-            }
-            p.adam = AdamState::from_vecs(&ctx, m, v)?;
-            Ok(())
-        };
-        for c in &mut self.params.convs {
-            set(&mut c.weight)?;
-            if let Some(bias) = &mut c.bias {
-                set(bias)?;
-            }
-        }
-        for n in &mut self.params.batch_norms {
-            for p in &mut n.params {
-                set(p)?;
-            }
-        }
-        for n in &mut self.params.instance_norms {
-            for p in &mut n.params {
-                set(p)?;
-            }
-        }
-        Ok(())
+        Ok(self.params.set_optimizer_state(&self.ctx, state)?)
     }
 
     pub fn layout(&self) -> &Layout {

@@ -31,6 +31,13 @@ pub struct DemoArgs {
     /// Kabsch-RANSAC) or both.
     #[arg(long, default_value = "both")]
     variant: String,
+    /// `none` or `icp` (point-to-plane ICP of each pose against the rendered depth).
+    #[arg(long, default_value = "none")]
+    refine: String,
+    /// `gt` (the rendered objects' visible boxes) or `builtin` (the detector of the networks
+    /// config).
+    #[arg(long, default_value = "gt")]
+    detections: String,
 }
 
 pub fn run(args: &DemoArgs) -> Result<()> {
@@ -40,6 +47,16 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         "rgb-dkabsch" => vec![Variant::RgbDKabsch],
         "both" => vec![Variant::Rgb, Variant::RgbDKabsch],
         v => anyhow::bail!("--variant must be rgb, rgb-dkabsch or both, not {v:?}"),
+    };
+    let icp = match args.refine.as_str() {
+        "none" => false,
+        "icp" => true,
+        r => anyhow::bail!("--refine must be none or icp, not {r:?}"),
+    };
+    let builtin_detector = match args.detections.as_str() {
+        "gt" => false,
+        "builtin" => true,
+        d => anyhow::bail!("--detections must be gt or builtin, not {d:?}"),
     };
     let ctx = dpod::gpu::GpuContext::shared()?;
     eprintln!(
@@ -60,6 +77,8 @@ pub fn run(args: &DemoArgs) -> Result<()> {
             objects_per_image: args.objects,
             seed: args.seed,
             variant,
+            icp,
+            builtin_detector,
         };
         let r = dpod::demo::run_demo(&ctx, &cfg)?;
         println!("\nvariant {name}:");
@@ -84,7 +103,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
             r.report.add_recall,
             r.report.ar,
             r.report.ar_label,
-            1e3 * (t.load + t.pipeline) / t.images.max(1) as f64,
+            1e3 * (t.load + t.detect + t.pipeline + t.refine) / t.images.max(1) as f64,
             1e3 * t.pipeline / t.images.max(1) as f64
         );
         println!(

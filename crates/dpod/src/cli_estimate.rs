@@ -12,6 +12,8 @@ use dpod::pipeline::{Pipeline, Variant};
 #[command(
     after_help = "Example:\n  dpod estimate --dataset demo-out/dataset --split test \
     --models assets/demo/cenet/networks.json --variant rgb --detections gt --out results.csv\n  \
+    dpod estimate --dataset demo-out/dataset --models assets/demo/cenet/networks.json \
+    --variant rgb-dkabsch --refine icp --out results-icp.csv\n  \
     dpod eval --dataset demo-out/dataset --split test --results results.csv --out eval.json"
 )]
 pub struct EstimateArgs {
@@ -30,16 +32,31 @@ pub struct EstimateArgs {
     /// or rgbd (depth CENets, Kabsch-RANSAC).
     #[arg(long, default_value = "rgb")]
     variant: String,
-    /// `gt` (ground-truth visible boxes) or a BOP detections JSON file.
+    /// `gt` (ground-truth visible boxes), `builtin` (the detector named in the networks
+    /// config) or a BOP detections JSON file.
     #[arg(long, default_value = "gt")]
     detections: String,
     /// Results CSV (BOP format); a JSON with the same rows and per-stage timings is written
     /// beside it.
     #[arg(long)]
     out: PathBuf,
-    /// Write an overlay PNG per image (estimated boxes blue, ground truth green) here.
+    /// Write an overlay PNG per image (estimated boxes blue, ground truth green) here; with
+    /// `--refine multiview` the overlays show the poses before the multi-view refinement.
     #[arg(long)]
     vis: Option<PathBuf>,
+    /// `none`, `icp` (point-to-plane ICP against the depth image, per estimate) or
+    /// `multiview` (the soft-rasterizer refiner over sets of `--views` calibrated images).
+    #[arg(long, default_value = "none")]
+    refine: String,
+    /// Views per multi-view set.
+    #[arg(long, default_value_t = 2)]
+    views: usize,
+    /// Multi-view sets: closest | random | furthest cameras.
+    #[arg(long, default_value = "random")]
+    sampling: String,
+    /// Multi-view camera poses: `scene` (cam_R_w2c / cam_t_w2c) or `gt:OBJ`.
+    #[arg(long, default_value = "scene")]
+    camera_poses: String,
 }
 
 pub fn run(args: &EstimateArgs) -> Result<()> {
@@ -59,19 +76,52 @@ pub fn run(args: &EstimateArgs) -> Result<()> {
     predictor.check_variant(variant)?;
     let mut pipeline = Pipeline::new(predictor, variant);
     pipeline.crop_size = pipeline.predictor.crop_size()?;
-    let (source, file) = if args.detections == "gt" {
-        (DetectionSource::GroundTruth, None)
+    let mut source = match args.detections.as_str() {
+        "gt" => DetectionSource::GroundTruth,
+        "builtin" => DetectionSource::Builtin(Box::new(
+            nets.builtin_detector(&ctx)
+                .with_context(|| format!("--detections builtin with {}", args.models.display()))?,
+        )),
+        f => DetectionSource::File(load_detections(&PathBuf::from(f))?),
+    };
+    let icp = match args.refine.as_str() {
+        "icp" => Some(dpod::icp_refine::icp_models(
+            &ds,
+            &infos,
+            nets.networks.keys().copied(),
+        )?),
+        "none" | "multiview" => None,
+        r => bail!("--refine must be none, icp or multiview, not {r:?}"),
+    };
+    let mut multiview = if args.refine == "multiview" {
+        if args.views == 0 {
+            bail!("--views must be at least 1");
+        }
+        Some((
+            dpod::multiview::refine_models(&ctx, &ds, &infos, nets.networks.keys().copied())?,
+            dpod::multiview::parse_sampling(&args.sampling, 0)?,
+            dpod::multiview::parse_camera_poses(&args.camera_poses)?,
+        ))
     } else {
-        let p = PathBuf::from(&args.detections);
-        let d = load_detections(&p)?;
-        (DetectionSource::File(p), Some(d))
+        None
     };
     let scenes = match args.scene {
         Some(s) => vec![s],
         None => ds.scene_ids(&args.split)?,
     };
+    // Overlays: the renderer of the ground-truth NOCS panels.
+    let mut vis_render = None;
     if let Some(v) = &args.vis {
         std::fs::create_dir_all(v).with_context(|| format!("creating {}", v.display()))?;
+        pipeline.keep_correspondences = true;
+        let ids: Vec<u32> = nets.networks.keys().copied().collect();
+        let meshes = ids
+            .iter()
+            .map(|&id| dpod::mesh::load_mesh(&ds.model_path(id)))
+            .collect::<Result<Vec<_>, _>>()?;
+        let refs: Vec<&dpod::mesh::Mesh> = meshes.iter().collect();
+        let store = dpod::render::MeshStore::new(&ctx, &refs)?;
+        vis_render = Some((dpod::render::Renderer::new(ctx.clone()), store, ids));
     }
     let mut times = StageTimes::default();
     let mut all = Vec::new();
@@ -82,8 +132,8 @@ pub fn run(args: &EstimateArgs) -> Result<()> {
             &ds,
             &scene,
             sid,
-            &source,
-            file.as_ref(),
+            &mut source,
+            icp.as_ref(),
             &mut times,
             |res, image| {
                 eprint!(
@@ -123,12 +173,57 @@ pub fn run(args: &EstimateArgs) -> Result<()> {
                         dpod::overlay::ESTIMATE_COLOR,
                     );
                 }
+                let gts = scene
+                    .gt
+                    .get(&res.im_id)
+                    .map(Vec::as_slice)
+                    .unwrap_or_default();
+                let panels = nocs_panels(
+                    res,
+                    image,
+                    gts,
+                    &infos,
+                    vis_render.as_mut().expect("set up with --vis"),
+                )?;
+                let img = dpod::overlay::with_panels(&img, &panels);
                 let path = dir.join(format!("{sid:06}_{:06}.png", res.im_id));
                 dpod_plot::save_png_atomic(&img, &path)
                     .with_context(|| format!("writing {}", path.display()))?;
                 Ok(())
             },
         )?;
+        let est = match &mut multiview {
+            None => est,
+            Some((models, sampling, how)) => {
+                let t = std::time::Instant::now();
+                let cams = dpod::multiview::camera_poses(&scene, *how)?;
+                let sets =
+                    dpod::multiview::view_sets(&scene.image_ids(), &cams, args.views, *sampling);
+                let refined = dpod::multiview::refine_scene(
+                    &scene,
+                    sid,
+                    &est,
+                    &cams,
+                    &sets,
+                    &mut pipeline.predictor,
+                    models,
+                    &dpod_refine::RefineConfig::default(),
+                )?;
+                let secs = t.elapsed().as_secs_f64();
+                times.refine += secs;
+                // Each image's time gains its share of the scene's refinement.
+                let per = secs / scene.image_ids().len().max(1) as f64;
+                let time: std::collections::BTreeMap<u32, f64> =
+                    est.iter().map(|e| (e.im_id, e.time)).collect();
+                refined
+                    .into_iter()
+                    .map(|mut e| {
+                        e.time = time.get(&e.im_id).copied().unwrap_or(0.0) + per;
+                        e
+                    })
+                    .collect()
+            }
+        };
         all.extend(est);
     }
     eprintln!();
@@ -143,14 +238,96 @@ pub fn run(args: &EstimateArgs) -> Result<()> {
     });
     let jpath = args.out.with_extension("json");
     dpod::data::write_atomic(&jpath, serde_json::to_string_pretty(&json)?.as_bytes())?;
+    let per = |t: f64| 1e3 * t / times.images.max(1) as f64;
     println!(
-        "{} poses for {} images ({:.0} ms per image, pipeline {:.0} ms) -> {} and {}",
+        "{} poses for {} images ({:.0} ms per image: detector {:.0} ms, pipeline {:.0} ms, \
+         refinement {:.0} ms) -> {} and {}",
         all.len(),
         times.images,
-        1e3 * (times.load + times.pipeline) / times.images.max(1) as f64,
-        1e3 * times.pipeline / times.images.max(1) as f64,
+        per(times.load + times.detect + times.pipeline + times.refine),
+        per(times.detect),
+        per(times.pipeline),
+        per(times.refine),
         args.out.display(),
         jpath.display()
     );
     Ok(())
+}
+
+/// Per crop of `res`: the predicted NOCS and, when the image has ground truth of the object,
+/// the ground-truth NOCS rendered through the same crop (the instance nearest the estimate,
+/// or the box centre when the crop has no pose).
+fn nocs_panels(
+    res: &dpod::estimate::ImageResult,
+    image: &dpod::pipeline::ImageInput<'_>,
+    gts: &[dpod::data::GtPose],
+    infos: &std::collections::BTreeMap<u32, dpod::mesh::ModelInfo>,
+    (renderer, store, ids): &mut (dpod::render::Renderer, dpod::render::MeshStore, Vec<u32>),
+) -> Result<Vec<Vec<image::RgbImage>>> {
+    use dpod::geometry::{DVec3, NocsFrame, Pose};
+    let cam = &image.camera;
+    let mut panels = Vec::new();
+    let mut views = Vec::new();
+    let mut slots = Vec::new();
+    for c in &res.crops {
+        let id = c.detection.obj_id;
+        let info = &infos[&id];
+        let frame = NocsFrame::new(info.min.into(), info.size.map(|s| s.max(1e-9)).into())?;
+        let pred = dpod::overlay::predicted_nocs(&c.crop, &c.correspondences, &frame);
+        panels.push(vec![dpod::overlay::nocs_panel(c.crop.size, &pred)]);
+        let est = res
+            .poses
+            .iter()
+            .find(|p| p.detection.bbox == c.detection.bbox && p.detection.obj_id == id);
+        let b = c.detection.bbox;
+        let centre = DVec3::new(b[0] + 0.5 * b[2], b[1] + 0.5 * b[3], 0.0);
+        let gt = gts
+            .iter()
+            .filter(|g| g.obj_id == id)
+            .map(|g| Pose::from_row_major(&g.cam_r_m2c, &g.cam_t_m2c))
+            .min_by(|a, b| {
+                let d = |p: &Pose| match est {
+                    Some(e) => (p.t - e.pose.t).length(),
+                    None => {
+                        let u = DVec3::new(
+                            cam.fx * p.t.x / p.t.z + cam.cx,
+                            cam.fy * p.t.y / p.t.z + cam.cy,
+                            0.0,
+                        );
+                        (u - centre).length()
+                    }
+                };
+                d(a).total_cmp(&d(b))
+            });
+        let (Some(gt), Some(mesh)) = (gt, ids.iter().position(|&i| i == id)) else {
+            continue;
+        };
+        let (fx, fy, cx, cy) = c.crop.crop_intrinsics(cam.fx, cam.fy, cam.cx, cam.cy);
+        let s = c.crop.size as u32;
+        let mut v = dpod::render::View::new(dpod::render::Intrinsics { fx, fy, cx, cy }, s, s);
+        v.instances.push(dpod::render::RenderInstance {
+            mesh,
+            rotation: gt.r_row_major(),
+            translation: gt.t.to_array(),
+            nocs: Some(dpod::render::NocsFrame {
+                min: info.min,
+                size: info.size,
+            }),
+        });
+        views.push(v);
+        slots.push(panels.len() - 1);
+    }
+    if !views.is_empty() {
+        let rendered = renderer.render(store, &views, &Default::default())?;
+        for (r, &k) in rendered.iter().zip(&slots) {
+            let n: Vec<Option<[f64; 3]>> = r
+                .instance
+                .iter()
+                .zip(&r.nocs)
+                .map(|(&i, c)| (i == 0).then(|| c.map(f64::from)))
+                .collect();
+            panels[k].push(dpod::overlay::nocs_panel(r.width as usize, &n));
+        }
+    }
+    Ok(panels)
 }

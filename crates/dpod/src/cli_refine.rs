@@ -1,14 +1,13 @@
 //! `dpod refine`: multi-view refinement of BOP results (see `dpod::multiview`).
-use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use dpod::estimate::NetworksConfig;
-use dpod::geometry::{NocsFrame, Symmetries};
-use dpod::multiview::{camera_poses, refine_scene, view_sets, CameraPoses, RefineModel};
-use dpod_refine::{MultiViewRefiner, RefineConfig, ViewSampling};
-use glam::DVec3;
+use dpod::multiview::{
+    camera_poses, parse_camera_poses, parse_sampling, refine_models, refine_scene, view_sets,
+};
+use dpod_refine::RefineConfig;
 
 #[derive(Args)]
 #[command(
@@ -59,19 +58,8 @@ pub fn run(args: &RefineArgs) -> Result<()> {
     if args.views == 0 {
         bail!("--views must be at least 1");
     }
-    let sampling = match args.sampling.as_str() {
-        "closest" => ViewSampling::Closest,
-        "random" => ViewSampling::Random(args.seed),
-        "furthest" => ViewSampling::Furthest,
-        s => bail!("--sampling must be closest, random or furthest, not {s:?}"),
-    };
-    let how = match args.camera_poses.as_str() {
-        "scene" => CameraPoses::Scene,
-        s => match s.strip_prefix("gt:").and_then(|o| o.parse().ok()) {
-            Some(o) => CameraPoses::FromGroundTruth(o),
-            None => bail!("--camera-poses must be scene or gt:OBJ, not {s:?}"),
-        },
-    };
+    let sampling = parse_sampling(&args.sampling, args.seed)?;
+    let how = parse_camera_poses(&args.camera_poses)?;
     let ds = dpod::data::BopDataset::open(&args.dataset)?;
     let infos = dpod::mesh::load_models_info(&ds.models_info_path())
         .with_context(|| format!("reading {}", ds.models_info_path().display()))?;
@@ -80,27 +68,7 @@ pub fn run(args: &RefineArgs) -> Result<()> {
     let mut predictor = nets.predictor(&ctx, &infos)?;
     predictor.check_variant(dpod::pipeline::Variant::Rgb)?;
     let estimates = dpod::eval::load_results(&args.estimates)?;
-    let mut models = BTreeMap::new();
-    for id in nets.networks.keys() {
-        let info = &infos[id];
-        let mesh = dpod::mesh::load_mesh(&ds.model_path(*id))?;
-        let cont: Vec<([f64; 3], [f64; 3])> = info
-            .symmetries_continuous
-            .iter()
-            .map(|c| (c.axis, c.offset))
-            .collect();
-        let sym = Symmetries::from_bop(&info.symmetries_discrete, &cont)?;
-        let frame = NocsFrame::new(info.min.into(), info.size.into())?;
-        let step = mesh.positions.len().div_ceil(2000).max(1);
-        let points = mesh
-            .positions
-            .iter()
-            .step_by(step)
-            .map(|p| DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64))
-            .collect();
-        let refiner = MultiViewRefiner::new(ctx.clone(), &mesh, frame, sym, info.diameter)?;
-        models.insert(*id, RefineModel { refiner, points });
-    }
+    let mut models = refine_models(&ctx, &ds, &infos, nets.networks.keys().copied())?;
     let cfg = RefineConfig {
         max_iterations: args.iterations,
         ..Default::default()

@@ -1,19 +1,34 @@
-//! `dpod train`: trains a CENet on synthetic crops of a CAD model (see `dpod-train`).
+//! `dpod train`: trains a CENet on synthetic crops of a CAD model, or (`--task detect`) the 2D
+//! detector on synthetic multi-object scenes (see `dpod-train`).
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use clap::Args;
+use clap::{Args, ValueEnum};
+
+/// What `dpod train` trains.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Task {
+    /// A CENet (one object).
+    Cenet,
+    /// The 2D detector (several objects).
+    Detect,
+}
 
 #[derive(Args)]
 #[command(
     after_help = "Example:\n  dpod train --config assets/demo/cenet/train.json --out runs/demo\n  \
-    dpod train --config assets/demo/cenet/train.json --out runs/demo --resume"
+    dpod train --config assets/demo/cenet/train.json --out runs/demo --resume\n  \
+    dpod train --task detect --config assets/lmo/detector/train.json --out runs/detector"
 )]
 pub struct TrainArgs {
+    /// What to train (the config format follows).
+    #[arg(long, value_enum, default_value = "cenet")]
+    task: Task,
     /// Training config (JSON; paths in it are relative to the file).
     #[arg(long)]
     config: PathBuf,
-    /// Output folder: checkpoint, log.csv, curves.png, validation.json, model.safetensors.
+    /// Output folder: checkpoint, log.csv, curves.png, validation.json, model.safetensors
+    /// (detector: detector.safetensors).
     #[arg(long)]
     out: PathBuf,
     /// Continue from OUT/checkpoint.safetensors (same config): ends with the same weights as
@@ -29,6 +44,9 @@ pub struct TrainArgs {
 }
 
 pub fn run(args: &TrainArgs) -> Result<()> {
+    if args.task == Task::Detect {
+        return run_detect(args);
+    }
     let mut cfg = dpod_train::TrainConfig::load(&args.config)?;
     if let Some(b) = &args.backgrounds {
         cfg.backgrounds = Some(b.clone());
@@ -69,5 +87,48 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         );
     }
     println!("model: {}", s.model.display());
+    Ok(())
+}
+
+fn run_detect(args: &TrainArgs) -> Result<()> {
+    let mut cfg = dpod_train::DetectTrainConfig::load(&args.config)?;
+    if let Some(b) = &args.backgrounds {
+        cfg.backgrounds = Some(b.clone());
+    }
+    if let Some(s) = args.steps {
+        cfg.steps = s;
+    }
+    let ctx = dpod::gpu::GpuContext::shared()?;
+    eprintln!(
+        "training the detector for objects {:?} ({} × {} input, batch {}) for {} steps on {}",
+        cfg.objects,
+        cfg.network.input_width,
+        cfg.network.input_height,
+        cfg.batch_size,
+        cfg.steps,
+        ctx.adapter
+    );
+    let s = dpod_train::train_detector(
+        ctx,
+        &cfg,
+        &dpod_train::TrainOptions {
+            out: args.out.clone(),
+            resume: args.resume,
+            stop_after: None,
+            progress: true,
+        },
+    )
+    .with_context(|| format!("training with {}", args.config.display()))?;
+    println!(
+        "step {}: mean loss {:.4} (first steps {:.4}), {:.2} samples/s",
+        s.step, s.last_mean_loss, s.first_mean_loss, s.samples_per_s
+    );
+    if let Some(v) = s.validation {
+        println!(
+            "validation: recall@0.5 {:.3}, mean IoU {:.3}, precision {:.3}",
+            v.recall, v.mean_iou, v.precision
+        );
+    }
+    println!("detector: {}", s.model.display());
     Ok(())
 }

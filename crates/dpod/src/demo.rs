@@ -28,6 +28,10 @@ pub struct DemoConfig {
     pub objects_per_image: usize,
     pub seed: u64,
     pub variant: Variant,
+    /// Refine each pose by point-to-plane ICP against the rendered depth.
+    pub icp: bool,
+    /// Boxes from the built-in detector of the networks config instead of the ground truth.
+    pub builtin_detector: bool,
 }
 
 /// One instance's outcome.
@@ -81,6 +85,17 @@ pub fn run_demo(ctx: &Arc<GpuContext>, cfg: &DemoConfig) -> Result<DemoReport> {
     predictor.check_variant(cfg.variant)?;
     let mut pipeline = Pipeline::new(predictor, cfg.variant);
     pipeline.crop_size = pipeline.predictor.crop_size()?;
+    let icp: Option<BTreeMap<u32, crate::icp_refine::IcpModel>> = cfg.icp.then(|| {
+        models
+            .iter()
+            .map(|(id, m)| (*id, crate::icp_refine::IcpModel::new(m, &infos[id])))
+            .collect()
+    });
+    let mut source = if cfg.builtin_detector {
+        DetectionSource::Builtin(Box::new(nets.builtin_detector(ctx)?))
+    } else {
+        DetectionSource::GroundTruth
+    };
     let mut times = StageTimes::default();
     let mut instances = Vec::new();
     let mut overlays = Vec::new();
@@ -89,8 +104,8 @@ pub fn run_demo(ctx: &Arc<GpuContext>, cfg: &DemoConfig) -> Result<DemoReport> {
         &ds,
         &scene,
         0,
-        &DetectionSource::GroundTruth,
-        None,
+        &mut source,
+        icp.as_ref(),
         &mut times,
         |res, image| {
             let gt = &scene.gt[&res.im_id];
@@ -189,5 +204,7 @@ pub fn default_config(root: &Path) -> DemoConfig {
         objects_per_image: 2,
         seed: 7,
         variant: Variant::Rgb,
+        icp: false,
+        builtin_detector: false,
     }
 }

@@ -1,5 +1,6 @@
-//! Poses for every image of a BOP scene: detections (ground-truth boxes or a BOP detections
-//! file) → [`Pipeline`] with trained CENets → BOP results rows with per-stage timings.
+//! Poses for every image of a BOP scene: detections (ground-truth boxes, a BOP detections
+//! file or the built-in detector) → [`Pipeline`] with trained CENets → BOP results rows with
+//! per-stage timings.
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -21,6 +22,25 @@ use crate::pipeline::{CenetPredictor, Detection, ImageInput, Pipeline, PoseEstim
 pub struct NetworksConfig {
     /// Object id → CENet weights (`dpod train`'s `model.safetensors`).
     pub networks: BTreeMap<u32, PathBuf>,
+    /// The 2D detector (`dpod train --task detect`'s `detector.safetensors`) for
+    /// `--detections builtin`.
+    #[serde(default)]
+    pub detector: Option<PathBuf>,
+    /// Boxes per object and image the detector keeps (1: BOP's single-instance datasets such
+    /// as LM-O).
+    #[serde(default = "one")]
+    pub detector_max_per_object: usize,
+    /// The detector's minimum score.
+    #[serde(default = "default_detector_score")]
+    pub detector_score: f32,
+}
+
+fn one() -> usize {
+    1
+}
+
+fn default_detector_score() -> f32 {
+    0.1
 }
 
 impl NetworksConfig {
@@ -30,7 +50,7 @@ impl NetworksConfig {
         let mut cfg: Self = serde_json::from_str(&text)
             .with_context(|| format!("{}: not a networks config", path.display()))?;
         let base = path.parent().unwrap_or(Path::new("."));
-        for p in cfg.networks.values_mut() {
+        for p in cfg.networks.values_mut().chain(cfg.detector.as_mut()) {
             if p.is_relative() {
                 *p = base.join(&*p);
             }
@@ -39,6 +59,18 @@ impl NetworksConfig {
             bail!("{}: no networks", path.display());
         }
         Ok(cfg)
+    }
+
+    /// The built-in detector this config names, with its post-processing settings.
+    pub fn builtin_detector(&self, ctx: &Arc<GpuContext>) -> Result<BuiltinDetector> {
+        let p = self
+            .detector
+            .as_ref()
+            .context("the networks config names no \"detector\"")?;
+        let mut d = BuiltinDetector::load(ctx, p)?;
+        d.options.max_per_class = self.detector_max_per_object.max(1);
+        d.options.score_thresholds = vec![self.detector_score];
+        Ok(d)
     }
 
     /// Loads every network onto `ctx` with the NOCS frame of its model from `models_info`.
@@ -63,12 +95,58 @@ impl NetworksConfig {
 }
 
 /// Where the 2D boxes come from.
-#[derive(Clone, Debug)]
 pub enum DetectionSource {
     /// The ground truth's `bbox_visib` (needs `scene_gt_info.json`).
     GroundTruth,
-    /// BOP default-detections JSON (`scene_id, image_id, category_id, bbox, score`).
-    File(PathBuf),
+    /// Detections per (scene, image) of a BOP default-detections JSON (`scene_id, image_id,
+    /// category_id, bbox, score`; see [`load_detections`]).
+    File(BTreeMap<(u32, u32), Vec<Detection>>),
+    /// The built-in detector.
+    Builtin(Box<BuiltinDetector>),
+}
+
+/// The 2D detector of `dpod-detect` serving the pipeline: boxes as `[x, y, w, h]` with BOP
+/// object ids.
+pub struct BuiltinDetector {
+    pub detector: dpod_detect::Detector,
+    pub options: dpod_detect::DetectOptions,
+}
+
+impl BuiltinDetector {
+    /// Loads `path` (a `detector.safetensors`) onto `ctx`; keeps the best box per object
+    /// (BOP's single-instance datasets such as LM-O).
+    pub fn load(ctx: &Arc<GpuContext>, path: &Path) -> Result<Self> {
+        let w = dpod_detect::DetectorWeights::load(path)?;
+        let detector = dpod_detect::Detector::new(ctx.clone(), &w)
+            .with_context(|| format!("building the detector of {}", path.display()))?;
+        Ok(Self {
+            detector,
+            options: dpod_detect::DetectOptions {
+                max_per_class: 1,
+                ..Default::default()
+            },
+        })
+    }
+
+    /// Detections of one image, best first.
+    pub fn detect(&mut self, rgb: &image::RgbImage) -> Result<Vec<Detection>> {
+        let objects = self.detector.config().objects.clone();
+        let dets = self.detector.detect(&[rgb], &self.options)?;
+        Ok(dets
+            .into_iter()
+            .flatten()
+            .map(|d| Detection {
+                obj_id: objects[d.class],
+                bbox: [
+                    d.bbox[0] as f64,
+                    d.bbox[1] as f64,
+                    (d.bbox[2] - d.bbox[0]) as f64,
+                    (d.bbox[3] - d.bbox[1]) as f64,
+                ],
+                score: d.score as f64,
+            })
+            .collect())
+    }
 }
 
 #[derive(Deserialize)]
@@ -106,6 +184,10 @@ pub fn load_detections(path: &Path) -> Result<BTreeMap<(u32, u32), Vec<Detection
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct StageTimes {
     pub load: f64,
+    /// The built-in detector.
+    pub detect: f64,
+    /// ICP refinement (within `pipeline`), or the multi-view refiner (after it).
+    pub refine: f64,
     pub pipeline: f64,
     pub images: usize,
 }
@@ -116,6 +198,8 @@ pub struct ImageResult {
     pub im_id: u32,
     pub poses: Vec<PoseEstimate>,
     pub seconds: f64,
+    /// Crops and correspondences (when the pipeline keeps them).
+    pub crops: Vec<crate::pipeline::CropCorrespondences>,
 }
 
 /// Runs the pipeline on every image of `scene` (or only `images`), calling `each` after each
@@ -126,8 +210,8 @@ pub fn estimate_scene(
     ds: &BopDataset,
     scene: &Scene,
     scene_id: u32,
-    detections: &DetectionSource,
-    file_dets: Option<&BTreeMap<(u32, u32), Vec<Detection>>>,
+    detections: &mut DetectionSource,
+    icp: Option<&BTreeMap<u32, crate::icp_refine::IcpModel>>,
     times: &mut StageTimes,
     mut each: impl FnMut(&ImageResult, &ImageInput<'_>) -> Result<()>,
 ) -> Result<Vec<Estimate>> {
@@ -136,14 +220,16 @@ pub fn estimate_scene(
     for im in scene.image_ids() {
         let t0 = Instant::now();
         let rgb = dpod_data::load_rgb(&scene.rgb_path(im)?)?;
-        let depth = match (pipeline.variant.needs_depth(), scene.depth_path(im)) {
+        let needs_depth = pipeline.variant.needs_depth() || icp.is_some();
+        let depth = match (needs_depth, scene.depth_path(im)) {
             (true, Some(p)) => Some(dpod_data::load_depth_mm(
                 &p,
                 scene.depth_scale(im).unwrap_or(1.0),
             )?),
             (true, None) => bail!(
-                "image {im} has no depth for the {:?} variant",
-                pipeline.variant
+                "image {im} has no depth for the {:?} variant{}",
+                pipeline.variant,
+                if icp.is_some() { " with ICP" } else { "" }
             ),
             (false, _) => None,
         };
@@ -152,6 +238,7 @@ pub fn estimate_scene(
             .get(&im)
             .with_context(|| format!("image {im} has no scene_camera entry"))?;
         let k = cam.cam_k;
+        let mut detect_s = 0.0;
         let dets: Vec<Detection> = match detections {
             DetectionSource::GroundTruth => {
                 let gt = scene.gt.get(&im).map(Vec::as_slice).unwrap_or_default();
@@ -176,8 +263,8 @@ pub fn estimate_scene(
                     })
                     .collect()
             }
-            DetectionSource::File(_) => file_dets
-                .and_then(|d| d.get(&(scene_id, im)))
+            DetectionSource::File(file) => file
+                .get(&(scene_id, im))
                 .map(|v| {
                     v.iter()
                         .filter(|d| pipeline.predictor.networks.contains_key(&d.obj_id))
@@ -185,6 +272,18 @@ pub fn estimate_scene(
                         .collect()
                 })
                 .unwrap_or_default(),
+            DetectionSource::Builtin(det) => {
+                let img = image::RgbImage::from_raw(rgb.width, rgb.height, rgb.data.clone())
+                    .with_context(|| format!("image {im}: RGB buffer"))?;
+                let t = Instant::now();
+                let d = det
+                    .detect(&img)
+                    .with_context(|| format!("detecting objects in image {im}"))?;
+                detect_s = t.elapsed().as_secs_f64();
+                d.into_iter()
+                    .filter(|d| pipeline.predictor.networks.contains_key(&d.obj_id))
+                    .collect()
+            }
         };
         let image = ImageInput {
             width: rgb.width as usize,
@@ -194,13 +293,39 @@ pub fn estimate_scene(
             camera: Camera::new(k[0], k[4], k[2], k[5]),
         };
         let t1 = Instant::now();
-        let poses = if dets.is_empty() {
+        let mut poses = if dets.is_empty() {
+            pipeline.last_correspondences.clear();
             Vec::new()
         } else {
             pipeline.estimate(&image, &dets)?
         };
+        let crops = std::mem::take(&mut pipeline.last_correspondences);
+        if let (Some(models), Some(d)) = (icp, &depth) {
+            let t = Instant::now();
+            let dimg = dpod_geometry::DepthImage::new(
+                d.width as usize,
+                d.height as usize,
+                d.data.clone(),
+            )?;
+            for p in &mut poses {
+                let Some(m) = models.get(&p.detection.obj_id) else {
+                    continue;
+                };
+                if let Some(r) = crate::icp_refine::refine_with_depth(
+                    m,
+                    &p.pose,
+                    p.detection.bbox,
+                    &dimg,
+                    &image.camera,
+                )? {
+                    p.pose = r;
+                }
+            }
+            times.refine += t.elapsed().as_secs_f64();
+        }
         let t2 = Instant::now();
-        times.load += (t1 - t0).as_secs_f64();
+        times.load += (t1 - t0).as_secs_f64() - detect_s;
+        times.detect += detect_s;
         times.pipeline += (t2 - t1).as_secs_f64();
         times.images += 1;
         let seconds = (t2 - t0).as_secs_f64();
@@ -221,6 +346,7 @@ pub fn estimate_scene(
                 im_id: im,
                 poses,
                 seconds,
+                crops,
             },
             &image,
         )?;

@@ -1,7 +1,9 @@
 //! dpod: DPODv2 6-DoF object pose estimation on wgpu. This crate is the facade over the stage
 //! crates and holds the `dpod` command line's building blocks.
 pub mod demo;
+pub mod detections;
 pub mod estimate;
+pub mod icp_refine;
 pub mod models;
 pub mod multiview;
 pub mod overlay;
@@ -11,6 +13,7 @@ pub mod synth;
 
 pub use dpod_cenet as cenet;
 pub use dpod_data as data;
+pub use dpod_detect as detect;
 pub use dpod_eval as eval;
 pub use dpod_geometry as geometry;
 pub use dpod_gpu as gpu;

@@ -2,6 +2,7 @@
 use clap::{Parser, Subcommand};
 
 mod cli_demo;
+mod cli_detect;
 mod cli_estimate;
 mod cli_eval;
 mod cli_refine;
@@ -39,11 +40,15 @@ enum Command {
     /// Render a scene of the bundled demo object, estimate its poses with the bundled CENet,
     /// print the errors and write overlays.
     Demo(cli_demo::DemoArgs),
+    /// Detect objects with the built-in 2D detector on a BOP dataset (BOP detections JSON,
+    /// recall and IoU against the ground truth).
+    Detect(cli_detect::DetectArgs),
     /// Estimate poses on a BOP dataset with trained CENets (BOP results CSV + JSON timings).
     Estimate(cli_estimate::EstimateArgs),
     /// Refine BOP results jointly over sets of calibrated views (soft-rasterizer refiner).
     Refine(cli_refine::RefineArgs),
-    /// Train a CENet on synthetic crops of a CAD model (config file, checkpoints, resume).
+    /// Train a CENet on synthetic crops of a CAD model, or the detector on synthetic scenes
+    /// (config file, checkpoints, resume).
     Train(cli_train::TrainArgs),
     /// Evaluate BOP results (BOP19 protocol: VSD, MSSD, MSPD, AR) and ADD(-S) recall.
     Eval(cli_eval::EvalArgs),
@@ -67,6 +72,7 @@ fn main() {
         Command::Demo(args) => cli_demo::run(args),
         Command::Refine(args) => cli_refine::run(args),
         Command::Estimate(args) => cli_estimate::run(args),
+        Command::Detect(args) => cli_detect::run(args),
         Command::Synth(args) => cli_synth::run(args),
         Command::DemoObject(args) => cli_synth::run_demo_object(args),
         Command::SynthCrops(args) => cli_synth::run_synth_crops(args),

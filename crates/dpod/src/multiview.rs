@@ -53,6 +53,60 @@ pub fn camera_poses(scene: &Scene, how: CameraPoses) -> Result<BTreeMap<u32, Pos
     Ok(out)
 }
 
+/// `--sampling closest|random|furthest`.
+pub fn parse_sampling(s: &str, seed: u64) -> Result<ViewSampling> {
+    Ok(match s {
+        "closest" => ViewSampling::Closest,
+        "random" => ViewSampling::Random(seed),
+        "furthest" => ViewSampling::Furthest,
+        s => bail!("--sampling must be closest, random or furthest, not {s:?}"),
+    })
+}
+
+/// `--camera-poses scene|gt:OBJ`.
+pub fn parse_camera_poses(s: &str) -> Result<CameraPoses> {
+    Ok(match s {
+        "scene" => CameraPoses::Scene,
+        s => match s.strip_prefix("gt:").and_then(|o| o.parse().ok()) {
+            Some(o) => CameraPoses::FromGroundTruth(o),
+            None => bail!("--camera-poses must be scene or gt:OBJ, not {s:?}"),
+        },
+    })
+}
+
+/// The refiner of each object of `ids` (meshes, symmetries and NOCS frames from the dataset).
+pub fn refine_models(
+    ctx: &std::sync::Arc<dpod_gpu::GpuContext>,
+    ds: &dpod_data::BopDataset,
+    infos: &BTreeMap<u32, dpod_mesh::ModelInfo>,
+    ids: impl IntoIterator<Item = u32>,
+) -> Result<BTreeMap<u32, RefineModel>> {
+    let mut models = BTreeMap::new();
+    for id in ids {
+        let info = infos
+            .get(&id)
+            .with_context(|| format!("object {id} is not in models_info.json"))?;
+        let mesh = dpod_mesh::load_mesh(&ds.model_path(id))?;
+        let cont: Vec<([f64; 3], [f64; 3])> = info
+            .symmetries_continuous
+            .iter()
+            .map(|c| (c.axis, c.offset))
+            .collect();
+        let sym = dpod_geometry::Symmetries::from_bop(&info.symmetries_discrete, &cont)?;
+        let frame = dpod_geometry::NocsFrame::new(info.min.into(), info.size.into())?;
+        let step = mesh.positions.len().div_ceil(2000).max(1);
+        let points = mesh
+            .positions
+            .iter()
+            .step_by(step)
+            .map(|p| DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64))
+            .collect();
+        let refiner = MultiViewRefiner::new(ctx.clone(), &mesh, frame, sym, info.diameter)?;
+        models.insert(id, RefineModel { refiner, points });
+    }
+    Ok(models)
+}
+
 /// Splits `images` into disjoint sets of up to `n` views.
 pub fn view_sets(
     images: &[u32],

@@ -85,6 +85,14 @@ pub struct PoseEstimate {
     pub correspondences: usize,
 }
 
+/// A detection's crop and its predicted correspondences (kept for visualisation).
+#[derive(Clone, Debug)]
+pub struct CropCorrespondences {
+    pub detection: Detection,
+    pub crop: CropTransform,
+    pub correspondences: Vec<Correspondence>,
+}
+
 /// Crops, predicts and solves.
 pub struct Pipeline<P> {
     pub predictor: P,
@@ -92,6 +100,9 @@ pub struct Pipeline<P> {
     pub crop_size: usize,
     pub pnp: PnpRansacOptions,
     pub kabsch: KabschRansacOptions,
+    /// Keep each call's crops and correspondences in `last_correspondences` (overlays).
+    pub keep_correspondences: bool,
+    pub last_correspondences: Vec<CropCorrespondences>,
 }
 
 impl<P: CorrespondencePredictor> Pipeline<P> {
@@ -102,6 +113,8 @@ impl<P: CorrespondencePredictor> Pipeline<P> {
             crop_size: 128,
             pnp: PnpRansacOptions::default(),
             kabsch: KabschRansacOptions::default(),
+            keep_correspondences: false,
+            last_correspondences: Vec::new(),
         }
     }
 
@@ -129,6 +142,19 @@ impl<P: CorrespondencePredictor> Pipeline<P> {
             .map(|d| Ok((*d, CropTransform::square(&d.bbox, self.crop_size, 1.0)?)))
             .collect::<Result<Vec<_>>>()?;
         let corrs = self.predictor.predict(image, &crops)?;
+        self.last_correspondences = if self.keep_correspondences {
+            crops
+                .iter()
+                .zip(&corrs)
+                .map(|((d, t), c)| CropCorrespondences {
+                    detection: *d,
+                    crop: *t,
+                    correspondences: c.clone(),
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
         let mut out = Vec::new();
         for ((det, _), c) in crops.iter().zip(corrs) {
             let solved = match self.variant {

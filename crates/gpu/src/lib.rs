@@ -12,6 +12,7 @@ mod buffer;
 mod context;
 mod error;
 pub mod shaders;
+pub mod testing;
 
 pub use batch::Batch;
 pub use buffer::{BufferPool, GpuBuffer, UniformBuffer};

@@ -43,7 +43,7 @@ pub use grad::{AdamConfig, AdamState, BatchNorm, NormStats};
 pub use layers::{fold_batch_norm, Activation, BinHead, Conv2d, ConvKind, ConvSpec, InstanceNorm};
 pub use recorder::{BinPrediction, Recorder};
 pub use tape::{
-    BatchNormId, ConvId, InstanceNormId, Param, Params, Tape, TrainBatchNorm, TrainConv,
-    TrainInstanceNorm, Var,
+    AdamMoments, BatchNormId, ConvId, InstanceNormId, Param, Params, Tape, TrainBatchNorm,
+    TrainConv, TrainInstanceNorm, Var,
 };
 pub use tensor::{nchw_to_nhwc, nhwc_to_nchw, Tensor};

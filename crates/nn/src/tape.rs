@@ -30,6 +30,9 @@ pub struct BatchNormId(pub usize);
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct InstanceNormId(pub usize);
 
+/// Adam moments by parameter name: `(name, m, v)` in the layers' GPU layout.
+pub type AdamMoments = Vec<(String, Vec<f32>, Vec<f32>)>;
+
 /// One trainable tensor: value, gradient and Adam moments.
 pub struct Param {
     pub name: String,
@@ -180,6 +183,61 @@ impl Params {
             .filter(|(_, f)| !f)
             .map(|(p, _)| p.len())
             .sum()
+    }
+
+    /// Adam moments `(name, m, v)` of every parameter in [`Params::all`]'s order (checkpoints;
+    /// waits for the GPU).
+    pub fn optimizer_state(&self, ctx: &GpuContext) -> Result<AdamMoments> {
+        self.all()
+            .into_iter()
+            .map(|(p, _)| {
+                let (m, v) = p.adam.read(ctx)?;
+                Ok((p.name.clone(), m, v))
+            })
+            .collect()
+    }
+
+    /// Restores moments saved by [`Params::optimizer_state`]: every parameter must be present
+    /// by name with its length (else an error naming it).
+    pub fn set_optimizer_state(
+        &mut self,
+        ctx: &GpuContext,
+        state: &[(String, Vec<f32>, Vec<f32>)],
+    ) -> Result<()> {
+        let by_name: std::collections::HashMap<&str, (&Vec<f32>, &Vec<f32>)> =
+            state.iter().map(|(n, m, v)| (n.as_str(), (m, v))).collect();
+        let set = |p: &mut Param| -> Result<()> {
+            let (m, v) = by_name
+                .get(p.name.as_str())
+                .ok_or_else(|| shape_err(format!("optimiser state lacks {:?}", p.name)))?;
+            if m.len() != p.len() || v.len() != p.len() {
+                return Err(shape_err(format!(
+                    "optimiser state of {:?} has {} values, the parameter {}",
+                    p.name,
+                    m.len(),
+                    p.len()
+                )));
+            }
+            p.adam = AdamState::from_vecs(ctx, m, v)?;
+            Ok(())
+        };
+        for c in &mut self.convs {
+            set(&mut c.weight)?;
+            if let Some(b) = &mut c.bias {
+                set(b)?;
+            }
+        }
+        for n in &mut self.batch_norms {
+            for p in &mut n.params {
+                set(p)?;
+            }
+        }
+        for n in &mut self.instance_norms {
+            for p in &mut n.params {
+                set(p)?;
+            }
+        }
+        Ok(())
     }
 
     /// Zeroes every gradient (start of a step).

@@ -10,17 +10,11 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 fn ctx() -> Arc<GpuContext> {
-    GpuContext::shared().expect("a GPU adapter (lavapipe in CI) is required for this test")
+    dpod_gpu::testing::test_context()
 }
 
 fn rng() -> ChaCha8Rng {
-    // Fresh inputs every run; the seed is printed so a failure can be reproduced.
-    let seed: u64 = std::env::var("DPOD_TEST_SEED")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or_else(|| rand::rng().random());
-    eprintln!("DPOD_TEST_SEED={seed}");
-    ChaCha8Rng::seed_from_u64(seed)
+    ChaCha8Rng::seed_from_u64(dpod_gpu::testing::test_seed())
 }
 
 fn rand_vec(r: &mut ChaCha8Rng, n: usize) -> Vec<f32> {

@@ -1,4 +1,4 @@
-//! The losses (softmax cross-entropy, Dice) and Adam: the f64 references against central finite
+//! The losses (softmax cross-entropy, Dice, YOLO-style detection) and Adam: the f64 references against central finite
 //! differences, and the kernels against the references on fresh random data (odd pixel counts,
 //! batch > 1, zero weights, NaN-poisoned outputs).
 use std::sync::Arc;
@@ -10,17 +10,11 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 fn ctx() -> Arc<GpuContext> {
-    GpuContext::shared().expect("a GPU adapter (lavapipe in CI) is required for this test")
+    dpod_gpu::testing::test_context()
 }
 
 fn rng() -> ChaCha8Rng {
-    // Fresh inputs every run; the seed is printed so a failure can be reproduced.
-    let seed: u64 = std::env::var("DPOD_TEST_SEED")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or_else(|| rand::rng().random());
-    eprintln!("DPOD_TEST_SEED={seed}");
-    ChaCha8Rng::seed_from_u64(seed)
+    ChaCha8Rng::seed_from_u64(dpod_gpu::testing::test_seed())
 }
 
 fn rand_vec(r: &mut ChaCha8Rng, n: usize, scale: f32) -> Vec<f32> {
@@ -439,5 +433,214 @@ fn loss_and_adam_shaders_validate_with_naga() {
         .unwrap_or_else(|e| panic!("{path}: {}", e.emit_to_string(source)));
         n += 1;
     }
-    assert_eq!(n, 7, "loss / adam shaders embedded");
+    assert_eq!(n, 8, "loss / adam shaders embedded");
+}
+
+/// Random detection targets (8 floats per slot), slot kinds cycling at random between positive
+/// (box, objectness 1, a valid class), negative (objectness 0 only) and ignored (all weights 0).
+fn detection_targets(r: &mut ChaCha8Rng, slots: usize, classes: usize) -> Vec<f32> {
+    let mut t = Vec::with_capacity(8 * slots);
+    for _ in 0..slots {
+        match r.random_range(0..3) {
+            0 => t.extend([
+                r.random_range(0.01..0.99),
+                r.random_range(0.01..0.99),
+                r.random_range(-1.0..1.0),
+                r.random_range(-1.0..1.0),
+                r.random_range(0.5..2.0),
+                1.0,
+                1.0,
+                r.random_range(0..classes.max(1)) as f32,
+            ]),
+            1 => t.extend([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, -1.0]),
+            _ => t.extend([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0]),
+        }
+    }
+    t
+}
+
+/// Runs [`Recorder::detection_loss`] on fresh (NaN-poisoned) outputs: (dlogits, loss).
+fn run_detection(
+    ctx: &Arc<GpuContext>,
+    z: &[f32],
+    shape: [usize; 4],
+    anchors: usize,
+    classes: usize,
+    targets: &[f32],
+    scale: f32,
+) -> (Vec<f32>, Vec<f32>) {
+    let mut rec = recorder(ctx);
+    let zt = Tensor::from_nhwc(ctx, "z", z, shape).unwrap();
+    let tb = GpuBuffer::from_vec(ctx, "targets", targets).unwrap();
+    let mut b = ctx.batch("detection test");
+    let (dz, loss) = rec
+        .detection_loss(&mut b, &zt, anchors, classes, &tb, scale)
+        .unwrap();
+    b.submit();
+    assert_eq!(dz.shape(), shape);
+    assert_eq!(loss.len(), shape[0] * shape[1] * shape[2] * anchors);
+    (dz.read_nhwc(ctx).unwrap(), loss.read(ctx).unwrap())
+}
+
+#[test]
+fn detection_reference_matches_finite_differences() {
+    let mut r = rng();
+    for (slots, anchors, classes, scale) in [(36, 3, 3, 1.0), (14, 2, 1, 0.7), (12, 2, 4, 2.5)] {
+        let k = 5 + classes;
+        let z = f64s(&rand_vec(&mut r, slots * k, 3.0));
+        let mut t = f64s(&detection_targets(&mut r, slots, classes));
+        // Make sure every kind occurs, plus a clamped class index.
+        t[..8].copy_from_slice(&[0.3, 0.8, -0.4, 0.6, 1.5, 1.0, 1.0, classes as f64 + 3.0]);
+        t[8..16].copy_from_slice(&[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, -1.0]);
+        t[16..24].copy_from_slice(&[0.0; 8]);
+        t[23] = -1.0;
+        let (loss, grad) = rl::detection(&z, anchors, classes, &t, scale);
+        assert_eq!(loss[2], 0.0);
+        assert!(grad[2 * k..3 * k].iter().all(|&g| g == 0.0));
+        assert!(grad[k..k + 4]
+            .iter()
+            .chain(&grad[k + 5..2 * k])
+            .all(|&g| g == 0.0));
+        let fd = finite_diff(&z, 1e-5, |zz| {
+            rl::detection(zz, anchors, classes, &t, scale)
+                .0
+                .iter()
+                .sum()
+        });
+        assert_fd(
+            &grad,
+            &fd,
+            &format!("detection slots {slots} classes {classes}"),
+        );
+    }
+    // Equal to the direct formula for small logits.
+    let z = [0.2, -0.5, 0.3, -0.1, 1.2, 0.4, -0.7];
+    let t = [0.6, 0.25, 0.1, 0.2, 1.5, 1.0, 2.0, 1.0];
+    let (l, _) = rl::detection(&z, 1, 2, &t, 0.5);
+    let sig = |v: f64| 1.0 / (1.0 + (-v).exp());
+    let bce = |v: f64, t: f64| -(t * sig(v).ln() + (1.0 - t) * (1.0 - sig(v)).ln());
+    let direct = 0.5
+        * (1.5 * (bce(0.2, 0.6) + bce(-0.5, 0.25) + 0.5 * 0.2f64.powi(2) + 0.5 * 0.3f64.powi(2))
+            + 2.0 * bce(1.2, 1.0)
+            + bce(0.4, 0.0)
+            + bce(-0.7, 1.0));
+    assert!((l[0] - direct).abs() < 1e-12, "{} vs {direct}", l[0]);
+}
+
+#[test]
+fn detection_kernel_matches_reference() {
+    let ctx = ctx();
+    let mut r = rng();
+    // 315, 80, 1 and 63 slots (none a multiple of 64).
+    for (n, h, w, anchors, classes, scale) in [
+        (3, 5, 7, 3, 3, 1.0),
+        (2, 4, 5, 2, 1, 0.7),
+        (1, 1, 1, 1, 2, 2.0),
+        (1, 3, 7, 3, 0, 1.5),
+    ] {
+        let k = 5 + classes;
+        let slots = n * h * w * anchors;
+        let z = rand_vec(&mut r, slots * k, 4.0);
+        let mut t = detection_targets(&mut r, slots, classes);
+        if classes > 0 {
+            t[slots * 8 - 1] = classes as f32 + 2.0; // clamped to classes - 1
+        }
+        let (want_loss, want_grad) =
+            rl::detection(&f64s(&z), anchors, classes, &f64s(&t), scale as f64);
+        let (got_grad, got_loss) = run_detection(
+            &ctx,
+            &z,
+            [n, h, w, anchors * k],
+            anchors,
+            classes,
+            &t,
+            scale,
+        );
+        let what = format!("detection [{n}, {h}, {w}] anchors {anchors} classes {classes}");
+        assert_close(&got_loss, &want_loss, 1e-5, 1e-4, &format!("{what} loss"));
+        assert_close(&got_grad, &want_grad, 1e-5, 1e-4, &format!("{what} grad"));
+        for s in 0..slots {
+            if t[8 * s + 4] == 0.0 && t[8 * s + 6] == 0.0 && t[8 * s + 7] < 0.0 {
+                assert_eq!(got_loss[s], 0.0, "{what}: loss of ignored slot {s}");
+                assert!(
+                    got_grad[s * k..(s + 1) * k].iter().all(|&g| g == 0.0),
+                    "{what}: gradient of ignored slot {s}"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn detection_kernel_is_stable_for_huge_logits() {
+    let ctx = ctx();
+    let mut r = rng();
+    let (n, h, w, anchors, classes) = (2, 3, 5, 3, 3);
+    let k = 5 + classes;
+    let slots = n * h * w * anchors;
+    let z: Vec<f32> = (0..slots * k)
+        .map(|_| if r.random_bool(0.5) { 1e4 } else { -1e4 })
+        .collect();
+    let t = detection_targets(&mut r, slots, classes);
+    let (want_loss, want_grad) = rl::detection(&f64s(&z), anchors, classes, &f64s(&t), 1.0);
+    let (got_grad, got_loss) =
+        run_detection(&ctx, &z, [n, h, w, anchors * k], anchors, classes, &t, 1.0);
+    assert!(want_loss.iter().chain(&want_grad).all(|v| v.is_finite()));
+    assert!(got_loss.iter().chain(&got_grad).all(|v| v.is_finite()));
+    assert_close(&got_loss, &want_loss, 1e-3, 1e-4, "huge logits loss");
+    assert_close(&got_grad, &want_grad, 1e-5, 1e-4, "huge logits grad");
+    let mut ignored = 0;
+    for s in 0..slots {
+        if t[8 * s + 4] == 0.0 && t[8 * s + 6] == 0.0 && t[8 * s + 7] < 0.0 {
+            ignored += 1;
+            assert_eq!(want_loss[s], 0.0);
+            assert_eq!(got_loss[s], 0.0, "loss of ignored slot {s}");
+            let (gg, wg) = (
+                &got_grad[s * k..(s + 1) * k],
+                &want_grad[s * k..(s + 1) * k],
+            );
+            assert!(
+                gg.iter().all(|&g| g == 0.0),
+                "gpu gradient of ignored slot {s}"
+            );
+            assert!(wg.iter().all(|&g| g == 0.0), "gradient of ignored slot {s}");
+        }
+    }
+    assert!(
+        ignored > 0 && ignored < slots,
+        "{ignored} of {slots} slots ignored"
+    );
+}
+
+#[test]
+fn detection_loss_rejects_bad_shapes() {
+    let ctx = ctx();
+    let mut rec = recorder(&ctx);
+    // 2 anchors, 3 classes: 16 channels, 2 * 3 * 2 = 12 slots.
+    let z16 = Tensor::filled(&ctx, "z", [1, 2, 3, 16], 0.0).unwrap();
+    let z15 = Tensor::filled(&ctx, "z", [1, 2, 3, 15], 0.0).unwrap();
+    let t96 = GpuBuffer::<f32>::zeros(&ctx, "t", &[96]).unwrap();
+    let t95 = GpuBuffer::<f32>::zeros(&ctx, "t", &[95]).unwrap();
+    let t48 = GpuBuffer::<f32>::zeros(&ctx, "t", &[48]).unwrap();
+    let mut b = ctx.batch("detection shapes");
+    let e = rec.detection_loss(&mut b, &z15, 2, 3, &t96, 1.0);
+    assert!(matches!(e, Err(NnError::Shape(_))), "15 channels");
+    let e = rec.detection_loss(&mut b, &z16, 2, 4, &t96, 1.0);
+    assert!(matches!(e, Err(NnError::Shape(_))), "4 classes");
+    let e = rec.detection_loss(&mut b, &z16, 2, 3, &t95, 1.0);
+    assert!(matches!(e, Err(NnError::Shape(_))), "95 target floats");
+    let e = rec.detection_loss(&mut b, &z16, 2, 3, &t48, 1.0);
+    assert!(matches!(e, Err(NnError::Shape(_))), "targets of 1 anchor");
+    let e = rec.detection_loss(&mut b, &z16, 0, 3, &t96, 1.0);
+    assert!(matches!(e, Err(NnError::Shape(_))), "0 anchors");
+    assert!(rec.detection_loss(&mut b, &z16, 2, 3, &t96, 1.0).is_ok());
+    // 1 anchor of 11 classes has the same channel count.
+    assert!(rec.detection_loss(&mut b, &z16, 1, 11, &t48, 1.0).is_ok());
+    // No images: empty outputs, nothing dispatched.
+    let z0 = Tensor::filled(&ctx, "z", [0, 2, 3, 16], 0.0).unwrap();
+    let t0 = GpuBuffer::<f32>::zeros(&ctx, "t", &[0]).unwrap();
+    let (dz, loss) = rec.detection_loss(&mut b, &z0, 2, 3, &t0, 1.0).unwrap();
+    assert_eq!(dz.shape(), [0, 2, 3, 16]);
+    assert_eq!(loss.len(), 0);
+    b.submit();
 }

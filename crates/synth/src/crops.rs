@@ -130,6 +130,19 @@ fn tight_box(mesh: &Mesh, pose: &Pose, k: &Intrinsics) -> [f64; 4] {
     [lo[0], lo[1], hi[0] - lo[0], hi[1] - lo[1]]
 }
 
+/// A random light from the camera's side (direction, grey level, ambient term).
+pub(crate) fn random_light(rng: &mut impl Rng) -> Light {
+    Light {
+        direction: [
+            rng.random_range(-0.8..0.8),
+            rng.random_range(-0.8..0.8),
+            1.0,
+        ],
+        color: [rng.random_range(0.4..0.9); 3],
+        ambient: rng.random_range(0.15..0.5),
+    }
+}
+
 fn instance(model: usize, m: &SynthModel, pose: &Pose) -> RenderInstance {
     RenderInstance {
         mesh: model,
@@ -211,15 +224,7 @@ impl CropSampler {
             .expect("a finite box of positive size");
         let (fx, fy, cx, cy) = crop.crop_intrinsics(k.fx, k.fy, k.cx, k.cy);
         let mut view = View::new(Intrinsics { fx, fy, cx, cy }, cfg.size, cfg.size);
-        view.light = Light {
-            direction: [
-                rng.random_range(-0.8..0.8),
-                rng.random_range(-0.8..0.8),
-                1.0,
-            ],
-            color: [rng.random_range(0.4..0.9); 3],
-            ambient: rng.random_range(0.15..0.5),
-        };
+        view.light = random_light(rng);
         view.instances.push(instance(model, m, &pose));
         if occluded {
             // Another object in front, shifted sideways by 0.4–0.9 of the target's radius.

@@ -1,16 +1,18 @@
 //! Synthetic images from CAD models alone (paper, "Data Preparation"): random rotations,
 //! backgrounds (photos or procedural colour fields), photometric augmentation, and CENet
 //! training crops rendered directly at the network's input size with their mask and
-//! symmetry-consistent NOCS targets.
+//! symmetry-consistent NOCS targets, and multi-object scenes with box labels for the detector.
 mod augment;
 mod backgrounds;
 mod crops;
 mod rotation;
+mod scenes;
 
 pub use augment::{photometric, Photometric};
 pub use backgrounds::{list_images, photo_background, procedural_background, Backgrounds};
 pub use crops::{CropSample, CropSampler, CropSamplerConfig, Modality, SynthModel};
 pub use rotation::random_rotation;
+pub use scenes::{SceneSample, SceneSampler, SceneSamplerConfig};
 
 /// Errors of synthetic data generation.
 #[derive(Debug, thiserror::Error)]

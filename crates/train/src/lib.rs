@@ -18,6 +18,7 @@
 mod checkpoint;
 mod config;
 mod data;
+mod detect;
 mod log;
 mod trainer;
 mod validate;
@@ -25,6 +26,9 @@ mod validate;
 pub use checkpoint::Checkpoint;
 pub use config::{CameraConfig, SamplerConfig, TrainConfig};
 pub use data::{load_synth_models, sampler_config};
+pub use detect::{
+    train_detector, validate_detector, DetectNetwork, DetectSummary, DetectTrainConfig, SceneConfig,
+};
 pub use log::{LogRow, TrainLog};
 pub use trainer::{train, TrainOptions, TrainSummary};
 pub use validate::{validate, ValidationMetrics};

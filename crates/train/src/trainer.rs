@@ -289,7 +289,7 @@ fn save_checkpoint(
     .save(path)
 }
 
-fn progress_bar(show: bool, start: u64, total: u64) -> Option<indicatif::ProgressBar> {
+pub(crate) fn progress_bar(show: bool, start: u64, total: u64) -> Option<indicatif::ProgressBar> {
     if !show {
         return None;
     }

@@ -1,5 +1,5 @@
-//! The losses of the paper (eq. 3–4): Dice on the mask, cross-entropy on the NOCS bins, each
-//! returning its gradient w.r.t. the logits.
+//! The losses of the paper (eq. 3–4): Dice on the mask, cross-entropy on the NOCS bins, and a
+//! YOLO-style detection loss, each returning its gradient w.r.t. the logits.
 use dpod_gpu::{Batch, GpuBuffer};
 
 use crate::error::shape_err;
@@ -135,6 +135,77 @@ impl Recorder {
             ],
             &p3,
             n * hw,
+        )?;
+        Ok((dlogits, loss))
+    }
+
+    /// YOLO-style detection loss of the head logits `[n, h, w, anchors * (5 + classes)]`. A
+    /// slot is (image, cell y, cell x, anchor), index `s = ((n * h + y) * w + x) * anchors + a`;
+    /// its `5 + classes` channels are contiguous: `tx, ty, tw, th, objectness, class logits`.
+    /// `targets` holds 8 floats per slot, `[tx_t, ty_t, tw_t, th_t, box_w, obj_t, obj_w, cls]`
+    /// (`cls` a class index as a float, `< 0` for no class term):
+    /// `loss_s = scale * (box_w * (bce(tx, tx_t) + bce(ty, ty_t) + (tw - tw_t)² / 2 +
+    /// (th - th_t)² / 2) + obj_w * bce(obj, obj_t) + [cls >= 0] Σ_c bce(z_c, c == cls))`
+    /// with `bce(z, t) = max(z, 0) - z t + ln(1 + exp(-|z|))` (BCE with logits, gradient
+    /// `sigmoid(z) - t`). Returns `dL/dlogits` (the logits' shape, the gradient of `Σ_s loss_s`)
+    /// and the per-slot losses `[n * h * w * anchors]`.
+    ///
+    /// BCE and sigmoid are stable for any finite logits. A class index `>= classes` (GPU data,
+    /// so it cannot be reported) is clamped to `classes - 1`, as
+    /// [`crate::grad_reference::loss::detection`] does. A term of weight 0 (`box_w`, `obj_w`,
+    /// `cls < 0`) is skipped: an ignored slot gets loss 0 and gradient exactly 0 whatever its
+    /// logits. Errors when `anchors` is 0, the logits do not have `anchors * (5 + classes)`
+    /// channels or `targets` does not have 8 floats per slot.
+    pub fn detection_loss(
+        &mut self,
+        b: &mut Batch<'_>,
+        logits: &Tensor,
+        anchors: usize,
+        classes: usize,
+        targets: &GpuBuffer<f32>,
+        scale: f32,
+    ) -> Result<(Tensor, GpuBuffer<f32>)> {
+        if anchors == 0 {
+            return Err(shape_err(format!(
+                "detection loss of logits {:?} without anchors",
+                logits.shape()
+            )));
+        }
+        let k = 5 + classes;
+        if logits.c != anchors * k {
+            return Err(shape_err(format!(
+                "detection loss of logits {:?} with {anchors} anchors and {classes} classes \
+                 needs {} channels",
+                logits.shape(),
+                anchors * k
+            )));
+        }
+        let slots = logits.pixels() * anchors;
+        if targets.len() != 8 * slots {
+            return Err(shape_err(format!(
+                "detection loss of logits {:?} ({slots} slots) with {} target floats, not {}",
+                logits.shape(),
+                targets.len(),
+                8 * slots
+            )));
+        }
+        let dlogits = self.tensor(logits.shape())?;
+        let loss = self.f32_buffer(&[slots])?;
+        if slots == 0 {
+            return Ok((dlogits, loss));
+        }
+        let p = p16(&[u(slots), u(k), u(classes), scale.to_bits()]);
+        self.dispatch_1d(
+            b,
+            "nn/grad/loss_detect.wgsl",
+            &[
+                logits.into(),
+                targets.into(),
+                (&dlogits).into(),
+                (&loss).into(),
+            ],
+            &p,
+            slots,
         )?;
         Ok((dlogits, loss))
     }

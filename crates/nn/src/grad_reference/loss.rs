@@ -1,5 +1,5 @@
 //! f64 references of the losses ([`crate::Recorder::softmax_cross_entropy`],
-//! [`crate::Recorder::dice_loss`]): forward and gradient w.r.t. the logits, NHWC with the
+//! [`crate::Recorder::dice_loss`], [`crate::Recorder::detection_loss`]): forward and gradient w.r.t. the logits, NHWC with the
 //! channels of a pixel contiguous.
 
 /// Per-pixel softmax cross-entropy of `logits` (`m * k`, pixel-major) with target classes
@@ -100,4 +100,75 @@ fn dice_sums(logits: &[f64], target: &[f64], i: usize, hw: usize) -> (f64, f64, 
         s.2 += g;
     }
     s
+}
+
+/// YOLO-style detection loss of `logits` (`slots * (5 + classes)`, slot-major, a slot's channels
+/// `tx, ty, tw, th, objectness, class logits`; `slots` a multiple of `anchors`) against `targets`
+/// (`8 * slots`: `tx_t, ty_t, tw_t, th_t, box_w, obj_t, obj_w, cls`): returns `(loss, dlogits)`
+/// with `loss_s = scale * (box_w * (bce(tx, tx_t) + bce(ty, ty_t) + (tw - tw_t)² / 2 +
+/// (th - th_t)² / 2) + obj_w * bce(obj, obj_t) + [cls >= 0] Σ_c bce(z_c, c == cls))`,
+/// `bce(z, t) = max(z, 0) - z t + ln(1 + exp(-|z|))`, and `dlogits` the gradient of
+/// `Σ_s loss_s`. A class `>= classes` is clamped to `classes - 1` (as the kernel); terms of
+/// weight 0 (`box_w`, `obj_w`, `cls < 0`) are skipped, giving exact zeros.
+pub fn detection(
+    logits: &[f64],
+    anchors: usize,
+    classes: usize,
+    targets: &[f64],
+    scale: f64,
+) -> (Vec<f64>, Vec<f64>) {
+    assert!(anchors > 0, "detection: anchors = 0");
+    let k = 5 + classes;
+    assert!(
+        logits.len().is_multiple_of(anchors * k),
+        "detection: logits length"
+    );
+    let slots = logits.len() / k;
+    assert_eq!(targets.len(), 8 * slots, "detection: targets length");
+    let mut loss = vec![0.0; slots];
+    let mut grad = vec![0.0; logits.len()];
+    for s in 0..slots {
+        let z = &logits[s * k..(s + 1) * k];
+        let t = &targets[s * 8..(s + 1) * 8];
+        let g = &mut grad[s * k..(s + 1) * k];
+        let (box_w, obj_w, cls) = (t[4], t[6], t[7]);
+        let mut l = 0.0;
+        if box_w != 0.0 {
+            let (dw, dh) = (z[2] - t[2], z[3] - t[3]);
+            l += box_w * (bce(z[0], t[0]) + bce(z[1], t[1]) + 0.5 * (dw * dw + dh * dh));
+            g[0] = scale * box_w * (sigmoid(z[0]) - t[0]);
+            g[1] = scale * box_w * (sigmoid(z[1]) - t[1]);
+            g[2] = scale * box_w * dw;
+            g[3] = scale * box_w * dh;
+        }
+        if obj_w != 0.0 {
+            l += obj_w * bce(z[4], t[5]);
+            g[4] = scale * obj_w * (sigmoid(z[4]) - t[5]);
+        }
+        if cls >= 0.0 && classes > 0 {
+            let target = (cls as usize).min(classes - 1);
+            for c in 0..classes {
+                let tc = if c == target { 1.0 } else { 0.0 };
+                l += bce(z[5 + c], tc);
+                g[5 + c] = scale * (sigmoid(z[5 + c]) - tc);
+            }
+        }
+        loss[s] = scale * l;
+    }
+    (loss, grad)
+}
+
+/// Binary cross-entropy with logits, `max(z, 0) - z t + ln(1 + exp(-|z|))`.
+fn bce(z: f64, t: f64) -> f64 {
+    z.max(0.0) - z * t + (-z.abs()).exp().ln_1p()
+}
+
+/// `1 / (1 + exp(-z))` without overflow.
+fn sigmoid(z: f64) -> f64 {
+    let e = (-z.abs()).exp();
+    if z >= 0.0 {
+        1.0 / (1.0 + e)
+    } else {
+        e / (1.0 + e)
+    }
 }

@@ -1,0 +1,244 @@
+//! The detector's layers and parameters: deterministic initialisation and safetensors load /
+//! save with the config in the metadata.
+//!
+//! Tensor names: `{layer}.conv.weight` (OIHW) and `{layer}.bn.{weight, bias, running_mean,
+//! running_var}` for the conv + batch norm + ReLU layers `backbone.0` … `backbone.5`,
+//! `neck.reduce`, `neck.fuse`; `{head}.weight` and `{head}.bias` for the heads `head16` and
+//! `head32`.
+use std::collections::{BTreeMap, HashMap};
+use std::path::Path;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use safetensors::tensor::{Dtype, TensorView};
+use safetensors::SafeTensors;
+
+use crate::config::{DetectorConfig, CONFIG_METADATA_KEY};
+use crate::DetectError;
+
+/// One convolution of the network.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LayerDesc {
+    pub name: String,
+    pub cin: usize,
+    pub cout: usize,
+    pub kernel: usize,
+    pub stride: usize,
+    /// Conv + batch norm + ReLU (else a head: conv with bias, no activation).
+    pub norm: bool,
+}
+
+impl LayerDesc {
+    pub fn weight_shape(&self) -> [usize; 4] {
+        [self.cout, self.cin, self.kernel, self.kernel]
+    }
+
+    pub fn weight_name(&self) -> String {
+        if self.norm {
+            format!("{}.conv.weight", self.name)
+        } else {
+            format!("{}.weight", self.name)
+        }
+    }
+}
+
+/// Index of each layer in [`layers`].
+pub(crate) mod idx {
+    pub const STAGE3: usize = 3;
+    pub const CONTEXT: usize = 5;
+    pub const REDUCE: usize = 6;
+    pub const FUSE: usize = 7;
+    pub const HEAD16: usize = 8;
+    pub const HEAD32: usize = 9;
+}
+
+/// The layers in execution order (see [`DetectorConfig`]).
+pub fn layers(c: &DetectorConfig) -> Vec<LayerDesc> {
+    let l = |name: String, cin, cout, kernel, stride, norm| LayerDesc {
+        name,
+        cin,
+        cout,
+        kernel,
+        stride,
+        norm,
+    };
+    let w = c.widths;
+    let mut v = Vec::new();
+    let mut cin = 3;
+    for (i, &cout) in w.iter().enumerate() {
+        v.push(l(format!("backbone.{i}"), cin, cout, 3, 2, true));
+        cin = cout;
+    }
+    v.push(l("backbone.5".into(), w[4], w[4], 3, 1, true));
+    v.push(l("neck.reduce".into(), w[4], w[3], 1, 1, true));
+    v.push(l("neck.fuse".into(), 2 * w[3], w[3], 3, 1, true));
+    v.push(l("head16".into(), w[3], c.head_channels(), 1, 1, false));
+    v.push(l("head32".into(), w[4], c.head_channels(), 1, 1, false));
+    v
+}
+
+/// Initial objectness bias: a prior of 1 % (keeps the first steps from being dominated by the
+/// many background slots).
+const OBJECTNESS_PRIOR: f64 = 0.01;
+
+/// All parameters of a detector with its config.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DetectorWeights {
+    pub config: DetectorConfig,
+    /// name → (shape, row-major data).
+    pub tensors: BTreeMap<String, (Vec<usize>, Vec<f32>)>,
+}
+
+/// Tensors of a file that are not part of the network (e.g. a checkpoint's optimiser state),
+/// and its metadata.
+pub type Extra = (
+    BTreeMap<String, (Vec<usize>, Vec<f32>)>,
+    HashMap<String, String>,
+);
+
+impl DetectorWeights {
+    /// Deterministic training start from `seed`: conv weights Kaiming-uniform (std
+    /// `sqrt(2 / fan_in)`), head weights uniform with std 0.01, batch norm 1 / 0, running
+    /// statistics 0 / 1, head biases 0 except objectness (prior 1 %).
+    pub fn init(config: &DetectorConfig, seed: u64) -> Result<Self, DetectError> {
+        config.validate()?;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut tensors = BTreeMap::new();
+        for l in layers(config) {
+            let fan_in = l.cin * l.kernel * l.kernel;
+            let std = if l.norm {
+                (2.0 / fan_in as f64).sqrt()
+            } else {
+                0.01
+            };
+            let bound = std * 3f64.sqrt();
+            let n: usize = l.weight_shape().iter().product();
+            let w: Vec<f32> = (0..n)
+                .map(|_| rng.random_range(-bound..bound) as f32)
+                .collect();
+            tensors.insert(l.weight_name(), (l.weight_shape().to_vec(), w));
+            if l.norm {
+                let c = l.cout;
+                for (s, v) in [
+                    ("weight", 1.0),
+                    ("bias", 0.0),
+                    ("running_mean", 0.0),
+                    ("running_var", 1.0),
+                ] {
+                    tensors.insert(format!("{}.bn.{s}", l.name), (vec![c], vec![v; c]));
+                }
+            } else {
+                let per = config.per_anchor();
+                let prior = (OBJECTNESS_PRIOR / (1.0 - OBJECTNESS_PRIOR)).ln() as f32;
+                let b: Vec<f32> = (0..l.cout)
+                    .map(|i| if i % per == 4 { prior } else { 0.0 })
+                    .collect();
+                tensors.insert(format!("{}.bias", l.name), (vec![l.cout], b));
+            }
+        }
+        Ok(Self {
+            config: config.clone(),
+            tensors,
+        })
+    }
+
+    pub fn get(&self, name: &str) -> Result<&[f32], DetectError> {
+        self.tensors
+            .get(name)
+            .map(|t| t.1.as_slice())
+            .ok_or_else(|| DetectError::Config(format!("no tensor {name:?}")))
+    }
+
+    /// Writes the weights (and `extra` tensors and metadata) to `path` atomically.
+    pub fn save_with(
+        &self,
+        path: &Path,
+        extra: &BTreeMap<String, (Vec<usize>, Vec<f32>)>,
+        meta: &HashMap<String, String>,
+    ) -> Result<(), DetectError> {
+        let owned: Vec<(&String, &Vec<usize>, Vec<u8>)> = self
+            .tensors
+            .iter()
+            .chain(extra.iter())
+            .map(|(n, (s, d))| (n, s, bytemuck::cast_slice::<f32, u8>(d).to_vec()))
+            .collect();
+        let mut views = Vec::new();
+        for (n, s, b) in &owned {
+            let v = TensorView::new(Dtype::F32, s.to_vec(), b)
+                .map_err(|e| DetectError::file(path, e))?;
+            views.push((n.to_string(), v));
+        }
+        let mut meta = meta.clone();
+        meta.insert(CONFIG_METADATA_KEY.to_string(), self.config.to_json());
+        let bytes =
+            safetensors::serialize(views, Some(meta)).map_err(|e| DetectError::file(path, e))?;
+        dpod_mesh::write_atomic(path, &bytes).map_err(|e| DetectError::file(path, e))
+    }
+
+    pub fn save(&self, path: &Path) -> Result<(), DetectError> {
+        self.save_with(path, &BTreeMap::new(), &HashMap::new())
+    }
+
+    /// Reads a file written by [`DetectorWeights::save_with`]: every network tensor must be
+    /// present with its shape; tensors whose names start with one of `extra_prefixes` are
+    /// returned apart, any other unknown tensor is an error.
+    pub fn load_with(path: &Path, extra_prefixes: &[&str]) -> Result<(Self, Extra), DetectError> {
+        let bytes = std::fs::read(path).map_err(|e| DetectError::file(path, e))?;
+        let (_, m) = SafeTensors::read_metadata(&bytes).map_err(|e| DetectError::file(path, e))?;
+        let meta = m.metadata().clone().unwrap_or_default();
+        let cfg = meta.get(CONFIG_METADATA_KEY).ok_or_else(|| {
+            DetectError::file(path, format!("no {CONFIG_METADATA_KEY:?} in the metadata"))
+        })?;
+        let config =
+            DetectorConfig::from_json(cfg).map_err(|e| DetectError::file(path, e.to_string()))?;
+        let mut w = Self::init(&config, 0)?;
+        let st = SafeTensors::deserialize(&bytes).map_err(|e| DetectError::file(path, e))?;
+        let mut extra = BTreeMap::new();
+        let mut seen = 0;
+        for (name, view) in st.tensors() {
+            if view.dtype() != Dtype::F32 {
+                return Err(DetectError::file(
+                    path,
+                    format!("tensor {name:?} is not F32"),
+                ));
+            }
+            let data: Vec<f32> = view
+                .data()
+                .chunks_exact(4)
+                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                .collect();
+            if extra_prefixes.iter().any(|p| name.starts_with(p)) {
+                extra.insert(name, (view.shape().to_vec(), data));
+                continue;
+            }
+            let slot = w.tensors.get_mut(&name).ok_or_else(|| {
+                DetectError::file(path, format!("tensor {name:?} is not part of the network"))
+            })?;
+            if slot.0 != view.shape() {
+                return Err(DetectError::file(
+                    path,
+                    format!(
+                        "tensor {name:?} has shape {:?}, the config needs {:?}",
+                        view.shape(),
+                        slot.0
+                    ),
+                ));
+            }
+            slot.1 = data;
+            seen += 1;
+        }
+        if seen != w.tensors.len() {
+            let missing: Vec<&String> =
+                w.tensors.keys().filter(|k| st.tensor(k).is_err()).collect();
+            return Err(DetectError::file(
+                path,
+                format!("missing tensors {missing:?}"),
+            ));
+        }
+        Ok((w, (extra, meta)))
+    }
+
+    pub fn load(path: &Path) -> Result<Self, DetectError> {
+        Ok(Self::load_with(path, &[])?.0)
+    }
+}

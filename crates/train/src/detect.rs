@@ -1,0 +1,549 @@
+//! Training the 2D detector (`dpod train --task detect`) on synthetic multi-object scenes
+//! (`dpod_synth::SceneSampler`): the same machinery as the CENet runs — a JSON config, a
+//! progress bar, validation every N steps on a fixed synthetic set (recall at IoU 0.5, mean
+//! IoU of each object's best box, precision), a CSV log with a PNG of the curves, and atomic
+//! checkpoints (weights, Adam moments, step) from which `--resume` continues to bit-identical
+//! weights. Anchors are fitted once to the boxes of a fixed synthetic sample.
+//!
+//! Output folder: `config.json`, `checkpoint.safetensors`, `log.csv`, `curves.png`,
+//! `validation.json` and `detector.safetensors` (the final weights).
+use std::collections::{BTreeMap, HashMap};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use dpod_detect::{
+    build_targets, detection_metrics, fit_anchors, letterbox_input, DetectOptions,
+    DetectionMetrics, Detector, DetectorConfig, DetectorWeights, GtBox, ImageTargets,
+    TrainableDetector, ANCHORS_PER_SCALE,
+};
+use dpod_gpu::GpuContext;
+use dpod_nn::AdamConfig;
+use dpod_plot::Series;
+use dpod_render::Intrinsics;
+use dpod_synth::{Backgrounds, SceneSample, SceneSampler, SceneSamplerConfig};
+use serde::{Deserialize, Serialize};
+
+use crate::{load_synth_models, CameraConfig, TrainError, TrainOptions};
+
+const VALIDATION_SEED: u64 = 0x0de7_ec70_7a11_da7e;
+const ANCHOR_SEED: u64 = 0x00a1_c402_5eed;
+const STEP_KEY: &str = "dpod_train_step";
+const TRAIN_CONFIG_KEY: &str = "dpod_train_config";
+const M_PREFIX: &str = "adam.m/";
+const V_PREFIX: &str = "adam.v/";
+/// Validation images per forward pass.
+const VAL_BATCH: usize = 8;
+
+/// The network part of a detector run (objects and anchors are filled in by the run).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DetectNetwork {
+    pub input_width: usize,
+    pub input_height: usize,
+    pub widths: [usize; 5],
+}
+
+/// Scene ranges of a detector run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SceneConfig {
+    pub camera: CameraConfig,
+    pub distance: [f64; 2],
+    pub max_objects: usize,
+    /// Allow several instances of one object per image.
+    pub repeat_models: bool,
+    pub min_visible_fraction: f64,
+    pub min_pixels: u64,
+    pub supersample: u32,
+}
+
+impl Default for SceneConfig {
+    fn default() -> Self {
+        Self {
+            camera: CameraConfig::default(),
+            distance: [350.0, 1500.0],
+            max_objects: 4,
+            repeat_models: false,
+            min_visible_fraction: 0.15,
+            min_pixels: 12,
+            supersample: 2,
+        }
+    }
+}
+
+fn default_gamma() -> f64 {
+    0.1
+}
+fn default_every() -> u64 {
+    100
+}
+fn default_val() -> usize {
+    32
+}
+fn default_anchor_images() -> usize {
+    256
+}
+
+/// A detector training run. Paths are relative to the config file's folder.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DetectTrainConfig {
+    /// BOP models folder.
+    pub models: PathBuf,
+    /// The objects to detect (class order).
+    pub objects: Vec<u32>,
+    pub network: DetectNetwork,
+    #[serde(default)]
+    pub backgrounds: Option<PathBuf>,
+    pub batch_size: usize,
+    pub steps: u64,
+    pub seed: u64,
+    pub lr: f64,
+    #[serde(default)]
+    pub lr_milestones: Vec<u64>,
+    #[serde(default = "default_gamma")]
+    pub lr_gamma: f64,
+    #[serde(default)]
+    pub weight_decay: f64,
+    #[serde(default = "default_every")]
+    pub validation_every: u64,
+    #[serde(default = "default_val")]
+    pub validation_samples: usize,
+    #[serde(default = "default_every")]
+    pub checkpoint_every: u64,
+    /// Synthetic images whose boxes the anchors are fitted to.
+    #[serde(default = "default_anchor_images")]
+    pub anchor_images: usize,
+    #[serde(default)]
+    pub scenes: SceneConfig,
+}
+
+/// `p` relative to `dir` unless absolute.
+fn resolve(dir: &Path, p: &Path) -> PathBuf {
+    if p.is_absolute() {
+        p.to_path_buf()
+    } else {
+        dir.join(p)
+    }
+}
+
+impl DetectTrainConfig {
+    /// Reads a config file, resolving relative paths against its folder.
+    pub fn load(path: &Path) -> Result<Self, TrainError> {
+        let text = std::fs::read_to_string(path).map_err(|e| TrainError::io(path, e))?;
+        let mut c: Self = serde_json::from_str(&text).map_err(|e| TrainError::io(path, e))?;
+        let dir = path.parent().unwrap_or(Path::new("."));
+        c.models = resolve(dir, &c.models);
+        c.backgrounds = c.backgrounds.map(|b| resolve(dir, &b));
+        c.validate()
+            .map_err(|m| TrainError::io(path, format!("config: {m}")))?;
+        Ok(c)
+    }
+
+    pub fn validate(&self) -> Result<(), String> {
+        if self.objects.is_empty() {
+            return Err("no objects".into());
+        }
+        if self.batch_size == 0 || self.steps == 0 {
+            return Err("batch_size and steps must be positive".into());
+        }
+        if !(self.lr > 0.0 && self.lr.is_finite()) {
+            return Err(format!("lr {} must be positive", self.lr));
+        }
+        if self.validation_every == 0 || self.checkpoint_every == 0 {
+            return Err("validation_every and checkpoint_every must be positive".into());
+        }
+        if self.anchor_images == 0 {
+            return Err("anchor_images must be positive".into());
+        }
+        let s = &self.scenes;
+        if !(s.distance[0] > 0.0 && s.distance[1] >= s.distance[0]) {
+            return Err(format!("scene distance {:?}", s.distance));
+        }
+        Ok(())
+    }
+
+    pub fn lr_at(&self, step: u64) -> f64 {
+        let k = self.lr_milestones.iter().filter(|&&m| step > m).count();
+        self.lr * self.lr_gamma.powi(k as i32)
+    }
+}
+
+/// What a detector run did.
+#[derive(Clone, Debug)]
+pub struct DetectSummary {
+    pub step: u64,
+    pub steps_run: u64,
+    pub samples_per_s: f64,
+    pub first_mean_loss: f64,
+    pub last_mean_loss: f64,
+    pub validation: Option<DetectionMetrics>,
+    pub model: PathBuf,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+struct Row {
+    step: u64,
+    loss: f64,
+    lr: f64,
+    samples_per_s: f64,
+    val: Option<DetectionMetrics>,
+}
+
+const HEADER: &str = "step,loss,lr,samples_per_s,val_recall,val_mean_iou,val_precision";
+
+fn log_csv(rows: &[Row]) -> String {
+    let mut s = String::from(HEADER);
+    s.push('\n');
+    for r in rows {
+        let _ = write!(s, "{},{},{},{:.3}", r.step, r.loss, r.lr, r.samples_per_s);
+        match r.val {
+            Some(v) => {
+                let _ = writeln!(s, ",{},{},{}", v.recall, v.mean_iou, v.precision);
+            }
+            None => s.push_str(",,,\n"),
+        }
+    }
+    s
+}
+
+fn load_log(path: &Path) -> Result<Vec<Row>, TrainError> {
+    let text = std::fs::read_to_string(path).map_err(|e| TrainError::io(path, e))?;
+    let mut rows = Vec::new();
+    for (i, line) in text.lines().enumerate().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        if f.len() != 7 {
+            return Err(TrainError::io(
+                path,
+                format!("line {}: {} fields", i + 1, f.len()),
+            ));
+        }
+        let num = |s: &str| -> Result<f64, TrainError> {
+            s.parse()
+                .map_err(|_| TrainError::io(path, format!("line {}: {s:?}", i + 1)))
+        };
+        let val = if f[4].is_empty() {
+            None
+        } else {
+            Some(DetectionMetrics {
+                recall: num(f[4])?,
+                mean_iou: num(f[5])?,
+                precision: num(f[6])?,
+                objects: 0,
+            })
+        };
+        rows.push(Row {
+            step: num(f[0])? as u64,
+            loss: num(f[1])?,
+            lr: num(f[2])?,
+            samples_per_s: num(f[3])?,
+            val,
+        });
+    }
+    Ok(rows)
+}
+
+fn plot(rows: &[Row], path: &Path) -> Result<(), TrainError> {
+    let w = (rows.len() / 100).max(1);
+    let loss: Vec<(f64, f64)> = rows
+        .chunks(w)
+        .map(|c| {
+            let s = c.iter().map(|r| r.loss).sum::<f64>() / c.len() as f64;
+            (c[c.len() - 1].step as f64, s)
+        })
+        .collect();
+    let val = |f: &dyn Fn(&DetectionMetrics) -> f64| -> Vec<(f64, f64)> {
+        rows.iter()
+            .filter_map(|r| r.val.as_ref().map(|v| (r.step as f64, f(v))))
+            .collect()
+    };
+    let charts = [
+        dpod_plot::line_chart(
+            "training loss",
+            "step",
+            &[Series::new("detection loss", loss, [0, 0, 0])],
+            true,
+            640,
+            400,
+        ),
+        dpod_plot::line_chart(
+            "validation",
+            "step",
+            &[
+                Series::new("recall@0.5", val(&|v| v.recall), [200, 40, 40]),
+                Series::new("mean iou", val(&|v| v.mean_iou), [40, 40, 200]),
+                Series::new("precision", val(&|v| v.precision), [40, 140, 40]),
+            ],
+            false,
+            640,
+            400,
+        ),
+    ];
+    let img = dpod_plot::charts_grid(&charts, 2);
+    dpod_plot::save_png_atomic(&img, path).map_err(|e| TrainError::io(path, e))
+}
+
+/// Network inputs (planar, normalised) and targets of a batch of scenes.
+fn batch_inputs(cfg: &DetectorConfig, samples: &[SceneSample]) -> (Vec<f32>, [Vec<f32>; 2]) {
+    let mut input = Vec::new();
+    let mut tg = Vec::new();
+    for s in samples {
+        let (x, _) = letterbox_input(cfg, &s.rgb, cfg.input_width as u32, cfg.input_height as u32);
+        input.extend_from_slice(&x);
+        tg.push(ImageTargets {
+            boxes: s
+                .boxes
+                .iter()
+                .map(|&(class, bbox)| GtBox { class, bbox })
+                .collect(),
+            ignore: s.ignore.clone(),
+        });
+    }
+    (input, build_targets(cfg, &tg))
+}
+
+/// Runs the detector on scenes (already at the input size) and scores them, keeping up to
+/// `max_per_class` boxes per class and image.
+pub fn validate_detector(
+    det: &mut Detector,
+    samples: &[SceneSample],
+    max_per_class: usize,
+) -> Result<DetectionMetrics, TrainError> {
+    let cfg = det.config().clone();
+    let opts = DetectOptions {
+        max_per_class,
+        ..Default::default()
+    };
+    let mut all = Vec::new();
+    for chunk in samples.chunks(VAL_BATCH) {
+        let imgs: Vec<image::RgbImage> = chunk
+            .iter()
+            .map(|s| {
+                image::RgbImage::from_raw(
+                    cfg.input_width as u32,
+                    cfg.input_height as u32,
+                    s.rgb.clone(),
+                )
+                .expect("scene images have the input size")
+            })
+            .collect();
+        let refs: Vec<&image::RgbImage> = imgs.iter().collect();
+        all.extend(det.detect(&refs, &opts).map_err(detect_err)?);
+    }
+    let truth: Vec<Vec<(usize, [f32; 4])>> = samples.iter().map(|s| s.boxes.clone()).collect();
+    Ok(detection_metrics(&all, &truth))
+}
+
+fn detect_err(e: dpod_detect::DetectError) -> TrainError {
+    TrainError::Config(format!("detector: {e}"))
+}
+
+fn save_checkpoint(
+    net: &TrainableDetector,
+    step: u64,
+    cfg_json: &str,
+    path: &Path,
+) -> Result<(), TrainError> {
+    let w = net.export().map_err(detect_err)?;
+    let mut extra = BTreeMap::new();
+    for (n, m, v) in net.optimizer_state().map_err(detect_err)? {
+        extra.insert(format!("{M_PREFIX}{n}"), (vec![m.len()], m));
+        extra.insert(format!("{V_PREFIX}{n}"), (vec![v.len()], v));
+    }
+    let meta = HashMap::from([
+        (STEP_KEY.to_string(), step.to_string()),
+        (TRAIN_CONFIG_KEY.to_string(), cfg_json.to_string()),
+    ]);
+    w.save_with(path, &extra, &meta).map_err(detect_err)
+}
+
+/// Runs (or resumes) the detector training described by `cfg`.
+pub fn train_detector(
+    ctx: Arc<GpuContext>,
+    cfg: &DetectTrainConfig,
+    opts: &TrainOptions,
+) -> Result<DetectSummary, TrainError> {
+    cfg.validate().map_err(TrainError::Config)?;
+    std::fs::create_dir_all(&opts.out).map_err(|e| TrainError::io(&opts.out, e))?;
+    let cfg_json = serde_json::to_string_pretty(cfg).expect("config serialises");
+    let ckpt_path = opts.out.join("checkpoint.safetensors");
+    let log_path = opts.out.join("log.csv");
+
+    let loaded = load_synth_models(&cfg.models, &cfg.objects)?;
+    let backgrounds = match &cfg.backgrounds {
+        Some(d) => Backgrounds::from_dir(d)?,
+        None => Backgrounds::procedural(),
+    };
+    let cam = &cfg.scenes.camera;
+    let sc = SceneSamplerConfig {
+        width: cfg.network.input_width as u32,
+        height: cfg.network.input_height as u32,
+        intrinsics: Intrinsics {
+            fx: cam.fx,
+            fy: cam.fy,
+            cx: cam.cx,
+            cy: cam.cy,
+        },
+        image_size: (cam.width, cam.height),
+        distance: (cfg.scenes.distance[0], cfg.scenes.distance[1]),
+        max_objects: cfg.scenes.max_objects,
+        repeat_models: cfg.scenes.repeat_models,
+        min_visible_fraction: cfg.scenes.min_visible_fraction,
+        min_pixels: cfg.scenes.min_pixels,
+        supersample: cfg.scenes.supersample,
+        photometric: Default::default(),
+    };
+    let models = loaded.into_iter().map(|l| l.model).collect();
+    let mut sampler = SceneSampler::new(ctx.clone(), models, backgrounds, sc)?;
+    let val_set = sampler.sample(cfg.seed ^ VALIDATION_SEED, 0, cfg.validation_samples)?;
+
+    let (weights, start, adam, mut rows) = if opts.resume {
+        let (w, (extra, meta)) =
+            DetectorWeights::load_with(&ckpt_path, &[M_PREFIX, V_PREFIX]).map_err(detect_err)?;
+        if meta.get(TRAIN_CONFIG_KEY) != Some(&cfg_json) {
+            return Err(TrainError::Config(format!(
+                "{} was written by a different config; resume needs the same one",
+                ckpt_path.display()
+            )));
+        }
+        let step: u64 = meta
+            .get(STEP_KEY)
+            .and_then(|s| s.parse().ok())
+            .ok_or_else(|| TrainError::io(&ckpt_path, "no step in the metadata"))?;
+        let mut adam = Vec::new();
+        for (k, (_, m)) in &extra {
+            if let Some(n) = k.strip_prefix(M_PREFIX) {
+                let v = extra.get(&format!("{V_PREFIX}{n}")).ok_or_else(|| {
+                    TrainError::io(&ckpt_path, format!("no second moment of {n}"))
+                })?;
+                adam.push((n.to_string(), m.clone(), v.1.clone()));
+            }
+        }
+        let mut rows = if log_path.exists() {
+            load_log(&log_path)?
+        } else {
+            Vec::new()
+        };
+        rows.retain(|r| r.step <= step);
+        (w, step, Some(adam), rows)
+    } else {
+        // Anchors from the boxes of a fixed sample of scenes.
+        let mut wh = Vec::new();
+        let mut i = 0;
+        while i < cfg.anchor_images {
+            let n = (cfg.anchor_images - i).min(16);
+            for s in sampler.sample(cfg.seed ^ ANCHOR_SEED, i as u64, n)? {
+                wh.extend(s.boxes.iter().map(|(_, b)| [b[2] - b[0], b[3] - b[1]]));
+            }
+            i += n;
+        }
+        let anchors = fit_anchors(&wh, 2 * ANCHORS_PER_SCALE, cfg.seed).map_err(detect_err)?;
+        let dc = DetectorConfig {
+            input_width: cfg.network.input_width,
+            input_height: cfg.network.input_height,
+            widths: cfg.network.widths,
+            objects: cfg.objects.clone(),
+            anchors,
+        };
+        (
+            DetectorWeights::init(&dc, cfg.seed).map_err(detect_err)?,
+            0,
+            None,
+            Vec::new(),
+        )
+    };
+    let dc = weights.config.clone();
+    let mut net = TrainableDetector::new(ctx.clone(), &weights).map_err(detect_err)?;
+    if let Some(a) = &adam {
+        net.set_optimizer_state(a).map_err(detect_err)?;
+    }
+    std::fs::write(opts.out.join("config.json"), &cfg_json)
+        .map_err(|e| TrainError::io(&opts.out.join("config.json"), e))?;
+    let adam_cfg = AdamConfig {
+        weight_decay: cfg.weight_decay as f32,
+        ..Default::default()
+    };
+    let end = opts.stop_after.map_or(cfg.steps, |s| s.min(cfg.steps));
+    let bar = crate::trainer::progress_bar(opts.progress, start, cfg.steps);
+    let bs = cfg.batch_size;
+    let started = Instant::now();
+    let mut last_val = rows.iter().rev().find_map(|r| r.val);
+    let mut step = start;
+    while step < end {
+        step += 1;
+        let t0 = Instant::now();
+        let samples = sampler.sample(cfg.seed, (step - 1) * bs as u64, bs)?;
+        let (input, targets) = batch_inputs(&dc, &samples);
+        let lr = cfg.lr_at(step);
+        let loss = net
+            .train_step(&input, bs, &targets, &adam_cfg, lr as f32, step)
+            .map_err(detect_err)?;
+        if !loss.is_finite() {
+            return Err(TrainError::Config(format!(
+                "the loss is {loss} at step {step}; lower lr ({lr})"
+            )));
+        }
+        let mut row = Row {
+            step,
+            loss,
+            lr,
+            samples_per_s: bs as f64 / t0.elapsed().as_secs_f64(),
+            val: None,
+        };
+        if step % cfg.validation_every == 0 || step == cfg.steps {
+            let w = net.export().map_err(detect_err)?;
+            let mut det = Detector::new(ctx.clone(), &w).map_err(detect_err)?;
+            let per_class = if cfg.scenes.repeat_models {
+                cfg.scenes.max_objects
+            } else {
+                1
+            };
+            let m = validate_detector(&mut det, &val_set, per_class)?;
+            row.val = Some(m);
+            last_val = Some(m);
+            let json =
+                serde_json::to_string_pretty(&serde_json::json!({"step": step, "metrics": m}))
+                    .expect("metrics serialise");
+            let p = opts.out.join("validation.json");
+            dpod_mesh::write_atomic(&p, json.as_bytes()).map_err(|e| TrainError::io(&p, e))?;
+        }
+        rows.push(row);
+        if let Some(b) = &bar {
+            b.set_position(step);
+            let v = last_val.map_or(String::new(), |v| {
+                format!(" | val recall {:.3} iou {:.3}", v.recall, v.mean_iou)
+            });
+            b.set_message(format!("loss {loss:.4}{v}"));
+        }
+        if step % cfg.checkpoint_every == 0 || step == cfg.steps {
+            save_checkpoint(&net, step, &cfg_json, &ckpt_path)?;
+            dpod_mesh::write_atomic(&log_path, log_csv(&rows).as_bytes())
+                .map_err(|e| TrainError::io(&log_path, e))?;
+            plot(&rows, &opts.out.join("curves.png"))?;
+        }
+    }
+    if let Some(b) = &bar {
+        b.finish();
+    }
+    let model = opts.out.join("detector.safetensors");
+    if step == cfg.steps {
+        net.export()
+            .map_err(detect_err)?
+            .save(&model)
+            .map_err(detect_err)?;
+    }
+    let steps_run = step - start;
+    let k = (rows.len() / 5).clamp(1, 20);
+    let mean = |r: &[Row]| r.iter().map(|r| r.loss).sum::<f64>() / r.len().max(1) as f64;
+    Ok(DetectSummary {
+        step,
+        steps_run,
+        samples_per_s: (steps_run as usize * bs) as f64 / started.elapsed().as_secs_f64(),
+        first_mean_loss: mean(&rows[..k.min(rows.len())]),
+        last_mean_loss: mean(&rows[rows.len().saturating_sub(k)..]),
+        validation: last_val,
+        model,
+    })
+}

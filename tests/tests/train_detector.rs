@@ -1,0 +1,153 @@
+//! `dpod train --task detect` end to end on lavapipe with a tiny detector on the bundled demo
+//! object: the loss falls, and on a fixed synthetic validation set the detector finds the
+//! object (recall at IoU 0.5 above a stated floor); a run killed after a checkpoint and
+//! resumed ends with the same weights, bit for bit, as an unbroken run.
+use std::path::{Path, PathBuf};
+
+use dpod_tests::gpu;
+use dpod_train::{train_detector, DetectNetwork, DetectTrainConfig, SceneConfig, TrainOptions};
+
+/// Recall at IoU 0.5 the tiny run must reach on its synthetic validation set.
+const RECALL_FLOOR: f64 = 0.5;
+/// The mean loss of the last steps must be below the first steps' divided by this.
+const LOSS_FACTOR: f64 = 2.0;
+
+fn tiny(steps: u64) -> DetectTrainConfig {
+    DetectTrainConfig {
+        models: PathBuf::from(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../assets/demo/models"
+        )),
+        objects: vec![1],
+        network: DetectNetwork {
+            input_width: 128,
+            input_height: 96,
+            widths: [8, 16, 32, 32, 64],
+        },
+        backgrounds: None,
+        batch_size: 8,
+        steps,
+        seed: 5,
+        lr: 3e-3,
+        lr_milestones: vec![],
+        lr_gamma: 0.1,
+        weight_decay: 0.0,
+        validation_every: steps,
+        validation_samples: 32,
+        checkpoint_every: 1000,
+        anchor_images: 64,
+        scenes: SceneConfig {
+            distance: [400.0, 800.0],
+            max_objects: 1,
+            supersample: 1,
+            ..Default::default()
+        },
+    }
+}
+
+fn out_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("dpod-detect-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn opts(out: &Path, resume: bool, stop_after: Option<u64>) -> TrainOptions {
+    TrainOptions {
+        out: out.to_path_buf(),
+        resume,
+        stop_after,
+        progress: false,
+    }
+}
+
+#[test]
+fn tiny_detector_learns_to_find_the_demo_object() {
+    let steps = std::env::var("DPOD_DETECT_STEPS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(250);
+    let out = out_dir("tiny");
+    let s = train_detector(gpu(), &tiny(steps), &opts(&out, false, None)).unwrap();
+    let v = s.validation.expect("the last step validates");
+    eprintln!(
+        "{} steps, {:.1} samples/s, loss {:.4} -> {:.4}, validation {v:?}",
+        s.step, s.samples_per_s, s.first_mean_loss, s.last_mean_loss
+    );
+    assert!(
+        s.last_mean_loss * LOSS_FACTOR < s.first_mean_loss,
+        "loss fell from {} to {} only",
+        s.first_mean_loss,
+        s.last_mean_loss
+    );
+    assert!(v.objects >= 16, "{} validation objects", v.objects);
+    assert!(
+        v.recall >= RECALL_FLOOR,
+        "recall@0.5 {} below {RECALL_FLOOR} (mean IoU {})",
+        v.recall,
+        v.mean_iou
+    );
+    for f in [
+        "detector.safetensors",
+        "log.csv",
+        "curves.png",
+        "validation.json",
+    ] {
+        assert!(out.join(f).exists(), "{f} written");
+    }
+    // The shipped file loads as a detector.
+    dpod_detect::DetectorWeights::load(&out.join("detector.safetensors")).unwrap();
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn killed_and_resumed_detector_run_ends_bit_identical() {
+    let mut cfg = tiny(6);
+    cfg.checkpoint_every = 3;
+    cfg.validation_every = 3;
+    cfg.validation_samples = 4;
+    cfg.anchor_images = 16;
+    let whole = out_dir("whole");
+    train_detector(gpu(), &cfg, &opts(&whole, false, None)).unwrap();
+    let broken = out_dir("broken");
+    // Killed after step 4: the last checkpoint is step 3.
+    let s = train_detector(gpu(), &cfg, &opts(&broken, false, Some(4))).unwrap();
+    assert_eq!(s.step, 4);
+    assert!(!broken.join("detector.safetensors").exists());
+    let r = train_detector(gpu(), &cfg, &opts(&broken, true, None)).unwrap();
+    assert_eq!(
+        (r.step, r.steps_run),
+        (6, 3),
+        "resumed from the step-3 checkpoint"
+    );
+    let a = std::fs::read(whole.join("detector.safetensors")).unwrap();
+    let b = std::fs::read(broken.join("detector.safetensors")).unwrap();
+    assert!(a == b, "resumed weights differ from the unbroken run's");
+    let la = std::fs::read_to_string(whole.join("log.csv")).unwrap();
+    let lb = std::fs::read_to_string(broken.join("log.csv")).unwrap();
+    let losses = |s: &str| -> Vec<String> {
+        s.lines()
+            .map(|l| l.split(',').nth(1).unwrap_or("").to_string())
+            .collect()
+    };
+    assert_eq!(losses(&la), losses(&lb), "the logged losses agree");
+    // A different config cannot resume this run.
+    let mut other = cfg.clone();
+    other.seed += 1;
+    let e = train_detector(gpu(), &other, &opts(&broken, true, None)).unwrap_err();
+    assert!(e.to_string().contains("different config"), "{e}");
+    let _ = std::fs::remove_dir_all(&whole);
+    let _ = std::fs::remove_dir_all(&broken);
+}
+
+#[test]
+fn damaged_detector_files_are_errors_naming_the_file() {
+    let dir = out_dir("damaged");
+    std::fs::create_dir_all(&dir).unwrap();
+    let p = dir.join("detector.safetensors");
+    std::fs::write(&p, b"not a safetensors file").unwrap();
+    let e = dpod_detect::DetectorWeights::load(&p)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("detector.safetensors"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
