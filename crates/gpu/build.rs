@@ -1,7 +1,9 @@
 //! Embeds every WGSL file under the workspace's `shaders/` folder into the crate, so the binary
 //! needs no files at run time. The generated table maps a path relative to `shaders/`
 //! (e.g. `render/nocs_raster.wgsl`) to the file's source, with `#include "path.wgsl"` lines
-//! (paths relative to `shaders/`) replaced by that file's text, each file included once.
+//! (paths relative to `shaders/`) replaced by that file's text, each file included once. Files
+//! named `*.inc.wgsl` are fragments that only make sense inside another shader (they use
+//! functions their includer defines): they are included, never embedded on their own.
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
@@ -57,6 +59,9 @@ fn main() {
             .strip_prefix(&shaders)
             .expect("collected under shaders/");
         let rel = rel.to_string_lossy().replace('\\', "/");
+        if rel.ends_with(".inc.wgsl") {
+            continue;
+        }
         let mut expanded = String::new();
         expand(&shaders, file, &mut Vec::new(), &mut expanded);
         let out_file = out_dir.join("wgsl").join(&rel);

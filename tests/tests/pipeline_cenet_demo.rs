@@ -66,3 +66,48 @@ fn the_shipped_demo_model_finds_the_demo_object() {
         let _ = std::fs::remove_dir_all(&cfg.out);
     }
 }
+
+/// AR with the built-in detector's boxes (`assets/demo/detector`) must stay within this of the
+/// AR with ground-truth boxes (the paper's "GT" vs "YOLO" rows) on the same scenes, RGB +
+/// D-Kabsch: measured 0.924 with ground-truth boxes, 0.889 with the detector's.
+const BUILTIN_AR_GAP: f64 = BUILTIN_GAP_MEASURED + 0.1;
+const BUILTIN_GAP_MEASURED: f64 = 0.035;
+
+#[test]
+fn builtin_detections_against_ground_truth_boxes() {
+    let ctx = gpu();
+    let mut ar = Vec::new();
+    for builtin in [false, true] {
+        let mut cfg = default_config(&root());
+        cfg.out = std::env::temp_dir().join(format!(
+            "dpod-demo-test-det-{builtin}-{}",
+            std::process::id()
+        ));
+        cfg.images = 8;
+        cfg.seed = 101;
+        cfg.variant = Variant::RgbDKabsch;
+        cfg.builtin_detector = builtin;
+        let r = run_demo(&ctx, &cfg).unwrap();
+        let posed = r.instances.iter().filter(|i| i.errors.is_some()).count();
+        eprintln!(
+            "{} boxes: ADD(-S) recall {:.3}, AR {:.3}, {posed}/{} instances posed, detector {:.0} ms \
+             per image",
+            if builtin { "built-in" } else { "ground-truth" },
+            r.report.add_recall,
+            r.report.ar,
+            r.instances.len(),
+            1e3 * r.times.detect / r.times.images.max(1) as f64
+        );
+        if builtin {
+            assert!(r.times.detect > 0.0, "the detector ran");
+        }
+        ar.push(r.report.ar);
+        let _ = std::fs::remove_dir_all(&cfg.out);
+    }
+    assert!(
+        ar[1] >= ar[0] - BUILTIN_AR_GAP,
+        "AR {} with built-in boxes, {} with ground-truth boxes",
+        ar[1],
+        ar[0]
+    );
+}

@@ -124,3 +124,37 @@ fn a_killed_and_resumed_run_ends_with_the_same_weights() {
     let _ = std::fs::remove_dir_all(&whole);
     let _ = std::fs::remove_dir_all(&broken);
 }
+
+/// ADD recall (PnP-RANSAC, 0.1 d) on a fixed synthetic validation set after fine-tuning the
+/// shipped demo model for 20 steps: measured 0.146 (7 of 48; 0.104 on the shipped model's own
+/// validation set, `assets/demo/cenet/README.md`). A tiny model trained from scratch in CI time
+/// stays at 0, so this is where CI checks that training and validation keep a model that poses.
+const FINETUNE_ADD_FLOOR: f64 = 0.04;
+
+#[test]
+fn fine_tuning_the_shipped_model_keeps_its_add_recall() {
+    let root = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/.."));
+    let mut cfg =
+        dpod_train::TrainConfig::load(&root.join("assets/demo/cenet/finetune.json")).unwrap();
+    cfg.init_weights = Some(root.join("assets/demo/cenet/model.safetensors"));
+    cfg.steps = 20;
+    cfg.lr = 1e-4;
+    cfg.lr_milestones = vec![];
+    cfg.validation_every = 20;
+    cfg.validation_samples = 48;
+    cfg.seed = 9;
+    let out = out_dir("finetune");
+    let s = train(gpu(), &cfg, &opts(&out, false, None)).unwrap();
+    let v = s.validation.expect("validated at the last step");
+    eprintln!(
+        "fine-tuned 20 steps: loss {:.3} -> {:.3}, val {v:?}",
+        s.first_loss, s.last_loss
+    );
+    assert!(v.mask_iou > 0.8, "validation mask IoU {}", v.mask_iou);
+    assert!(
+        v.add_recall >= FINETUNE_ADD_FLOOR,
+        "validation ADD recall {} below {FINETUNE_ADD_FLOOR}",
+        v.add_recall
+    );
+    let _ = std::fs::remove_dir_all(&out);
+}

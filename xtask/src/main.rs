@@ -8,8 +8,9 @@
 //! - `demo`: `setup`, then `dpod demo` (release build) on the bundled demo object and model.
 //! - `train-demo`: regenerates the demo object (`assets/demo/models`) and retrains its CENet
 //!   in two stages (`assets/demo/cenet/train.json`, then `finetune.json` from its result),
-//!   copying the model, logs, curves and validation metrics into `assets/demo/cenet/`. Extra
-//!   arguments go to both `dpod train` runs (e.g. `--resume` after an interruption).
+//!   copying the model, logs, curves and validation metrics into `assets/demo/cenet/`, then the
+//!   demo detector (`assets/demo/detector/train.json`) into `assets/demo/detector/`. Extra
+//!   arguments go to every `dpod train` run (e.g. `--resume` after an interruption).
 use std::path::Path;
 use std::process::{Command, ExitCode};
 
@@ -122,6 +123,32 @@ fn train_demo(extra: &[String]) -> Result<(), String> {
             .map_err(|e| format!("copying {} to {}: {e}", src.display(), dst.display()))?;
     }
     eprintln!("xtask: the demo CENet is in assets/demo/cenet/");
+    // The demo detector (`dpod demo --detections builtin`).
+    let out = "target/train-demo-detector";
+    let mut train = dpod(&[
+        "train",
+        "--task",
+        "detect",
+        "--config",
+        "assets/demo/detector/train.json",
+        "--out",
+        out,
+    ]);
+    run(train.args(extra))?;
+    for f in [
+        "detector.safetensors",
+        "log.csv",
+        "curves.png",
+        "validation.json",
+    ] {
+        let (src, dst) = (
+            Path::new(out).join(f),
+            Path::new("assets/demo/detector").join(f),
+        );
+        std::fs::copy(&src, &dst)
+            .map_err(|e| format!("copying {} to {}: {e}", src.display(), dst.display()))?;
+    }
+    eprintln!("xtask: the demo detector is in assets/demo/detector/");
     Ok(())
 }
 

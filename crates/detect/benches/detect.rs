@@ -1,6 +1,6 @@
-//! Detector timings per 640×480 image (letterbox, forward, decoding, NMS) at batch 1 and 8 for
-//! the shipped configs' network sizes (random weights: the work does not depend on them), and
-//! the network's forward FLOPs. `cargo bench -p dpod-detect --bench detect`.
+//! Detector timings per 640×480 image (letterbox, forward, decoding, NMS with the default
+//! options) at batch 1 and 8 for the shipped detectors (`assets/*/detector`) on an LM-O test
+//! image, and the network's forward FLOPs. `cargo bench -p dpod-detect --bench detect`.
 use std::time::Instant;
 
 use dpod_detect::{layers, DetectOptions, Detector, DetectorConfig, DetectorWeights};
@@ -27,40 +27,26 @@ fn flops(cfg: &DetectorConfig) -> f64 {
 fn main() {
     let ctx = GpuContext::shared().expect("a GPU adapter");
     println!("adapter: {}", ctx.adapter);
-    let image = image::RgbImage::from_fn(640, 480, |x, y| {
-        image::Rgb([(x % 251) as u8, (y % 241) as u8, ((x * y) % 239) as u8])
-    });
-    let anchors = vec![
-        [12.0, 14.0],
-        [20.0, 24.0],
-        [30.0, 28.0],
-        [40.0, 44.0],
-        [56.0, 60.0],
-        [80.0, 84.0],
-    ];
-    for (name, w, h, widths, objects) in [
-        ("demo", 256, 192, [8, 16, 32, 64, 128], vec![1]),
-        (
-            "lmo",
-            320,
-            256,
-            [16, 32, 64, 128, 256],
-            vec![1, 5, 6, 8, 9, 10, 11, 12],
-        ),
+    // An LM-O test image when the shared data is there, else a synthetic pattern.
+    let data = std::env::var_os("DPOD_DATA")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/data").into());
+    let image = image::open(data.join("lmo/test/000002/rgb/000003.png"))
+        .map(|i| i.to_rgb8())
+        .unwrap_or_else(|_| {
+            image::RgbImage::from_fn(640, 480, |x, y| {
+                image::Rgb([(x % 251) as u8, (y % 241) as u8, ((x * y) % 239) as u8])
+            })
+        });
+    let assets = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../assets"));
+    for (name, file) in [
+        ("demo", "demo/detector/detector.safetensors"),
+        ("lmo", "lmo/detector/detector.safetensors"),
     ] {
-        let cfg = DetectorConfig {
-            input_width: w,
-            input_height: h,
-            widths,
-            objects,
-            anchors: anchors.clone(),
-        };
-        let weights = DetectorWeights::init(&cfg, 1).unwrap();
+        let weights = DetectorWeights::load(&assets.join(file)).unwrap();
+        let cfg: DetectorConfig = weights.config.clone();
         let mut det = Detector::new(ctx.clone(), &weights).unwrap();
-        let opts = DetectOptions {
-            score_thresholds: vec![0.005],
-            ..Default::default()
-        };
+        let opts = DetectOptions::default();
         for batch in [1usize, 8] {
             let imgs: Vec<&image::RgbImage> = (0..batch).map(|_| &image).collect();
             det.detect(&imgs, &opts).unwrap();
@@ -71,9 +57,14 @@ fn main() {
             }
             let per = t.elapsed().as_secs_f64() / (reps * batch) as f64;
             println!(
-                "{name} ({w}×{h}, widths {widths:?}): batch {batch}: {:.1} ms per 640×480 image, \
-                 network {:.2} GFLOP per image ({:.1} GFLOP/s overall)",
+                "{name} ({}×{}, widths {:?}): batch {batch}: {:.1} ms per {}×{} image, network \
+                 {:.2} GFLOP per image ({:.1} GFLOP/s overall)",
+                cfg.input_width,
+                cfg.input_height,
+                cfg.widths,
                 1e3 * per,
+                image.width(),
+                image.height(),
                 flops(&cfg) / 1e9,
                 flops(&cfg) / per / 1e9
             );

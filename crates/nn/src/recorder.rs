@@ -25,6 +25,33 @@ pub(crate) fn p16(vals: &[u32]) -> P16 {
     p
 }
 
+/// Output size `(oh, ow)` of a max pool (torch.nn.MaxPool2d, ceil_mode=False, dilation 1) of
+/// `x`, or an error naming `what` when the geometry is invalid (zero kernel or stride, padding
+/// over half the kernel, a kernel larger than the padded input).
+pub(crate) fn max_pool_output(
+    x: &Tensor,
+    kernel: usize,
+    stride: usize,
+    pad: usize,
+    what: &str,
+) -> Result<(usize, usize)> {
+    if kernel == 0
+        || stride == 0
+        || pad > kernel / 2
+        || x.h + 2 * pad < kernel
+        || x.w + 2 * pad < kernel
+    {
+        return Err(shape_err(format!(
+            "{what} k {kernel} s {stride} p {pad} on {:?}",
+            x.shape()
+        )));
+    }
+    Ok((
+        (x.h + 2 * pad - kernel) / stride + 1,
+        (x.w + 2 * pad - kernel) / stride + 1,
+    ))
+}
+
 /// Register tile of the generated GEMM kernels (`crates/nn/tools/gen_gemm.py`): output pixels
 /// and output-channel quads per invocation.
 pub(crate) const GEMM_PIXELS: usize = 4;
@@ -415,19 +442,7 @@ impl Recorder {
         stride: usize,
         pad: usize,
     ) -> Result<Tensor> {
-        if kernel == 0
-            || stride == 0
-            || pad > kernel / 2
-            || x.h + 2 * pad < kernel
-            || x.w + 2 * pad < kernel
-        {
-            return Err(shape_err(format!(
-                "max pool k {kernel} s {stride} p {pad} on {:?}",
-                x.shape()
-            )));
-        }
-        let oh = (x.h + 2 * pad - kernel) / stride + 1;
-        let ow = (x.w + 2 * pad - kernel) / stride + 1;
+        let (oh, ow) = max_pool_output(x, kernel, stride, pad, "max pool")?;
         let out = self.tensor([x.n, oh, ow, x.c])?;
         let total = out.len();
         let p = p16(&[

@@ -6,7 +6,7 @@
 use dpod_gpu::Batch;
 
 use crate::error::shape_err;
-use crate::recorder::{p16, u};
+use crate::recorder::{max_pool_output, p16, u};
 use crate::{Activation, Recorder, Result, Tensor};
 
 impl Recorder {
@@ -76,19 +76,7 @@ impl Recorder {
         stride: usize,
         pad: usize,
     ) -> Result<Tensor> {
-        if kernel == 0
-            || stride == 0
-            || pad > kernel / 2
-            || x.h + 2 * pad < kernel
-            || x.w + 2 * pad < kernel
-        {
-            return Err(shape_err(format!(
-                "max pool backward k {kernel} s {stride} p {pad} on {:?}",
-                x.shape()
-            )));
-        }
-        let oh = (x.h + 2 * pad - kernel) / stride + 1;
-        let ow = (x.w + 2 * pad - kernel) / stride + 1;
+        let (oh, ow) = max_pool_output(x, kernel, stride, pad, "max pool backward")?;
         if dy.shape() != [x.n, oh, ow, x.c] {
             return Err(shape_err(format!(
                 "max pool backward: gradient {:?} is not the output shape [{}, {oh}, {ow}, {}] \
