@@ -57,6 +57,17 @@ enum Command {
 fn info() -> anyhow::Result<()> {
     let ctx = dpod::gpu::GpuContext::shared()?;
     println!("dpod {} on {}", env!("CARGO_PKG_VERSION"), ctx.adapter);
+    if ctx.subgroup_min_size > 0 {
+        println!(
+            "subgroups of >= {} invocations; max 2D texture {}",
+            ctx.subgroup_min_size, ctx.limits.max_texture_dimension_2d
+        );
+    } else {
+        println!(
+            "no subgroups (the texture GEMM convolutions are off); max 2D texture {}",
+            ctx.limits.max_texture_dimension_2d
+        );
+    }
     Ok(())
 }
 

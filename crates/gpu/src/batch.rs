@@ -138,6 +138,77 @@ impl<'a> Batch<'a> {
         Ok(())
     }
 
+    /// Records a copy of the first `width * height` vec4s of `src` into the rgba32float texture
+    /// `dst`, row-major (texel (x, y) = vec4 `y * width + x`). A transfer copy where the rows meet
+    /// the copy alignment (256 bytes), else a compute copy (`dst` then needs
+    /// `STORAGE_BINDING`).
+    pub fn copy_to_texture(
+        &mut self,
+        src: &GpuBuffer<f32>,
+        dst: &wgpu::Texture,
+        width: u32,
+        height: u32,
+    ) -> Result<(), GpuError> {
+        let texels = width as u64 * height as u64;
+        if (src.len() as u64) < 4 * texels
+            || dst.width() < width
+            || dst.height() < height
+            || dst.format() != wgpu::TextureFormat::Rgba32Float
+        {
+            return Err(GpuError::Shape {
+                label: src.label().to_string(),
+                message: format!(
+                    "copy of {width}x{height} vec4 from {} floats into a {}x{} {:?} texture",
+                    src.len(),
+                    dst.width(),
+                    dst.height(),
+                    dst.format()
+                ),
+            });
+        }
+        if texels == 0 {
+            return Ok(());
+        }
+        let row_bytes = width * 16;
+        if row_bytes.is_multiple_of(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT) {
+            self.encoder.copy_buffer_to_texture(
+                wgpu::TexelCopyBufferInfo {
+                    buffer: src.buffer(),
+                    layout: wgpu::TexelCopyBufferLayout {
+                        offset: 0,
+                        bytes_per_row: Some(row_bytes),
+                        rows_per_image: None,
+                    },
+                },
+                wgpu::TexelCopyTextureInfo {
+                    texture: dst,
+                    mip_level: 0,
+                    origin: wgpu::Origin3d::ZERO,
+                    aspect: wgpu::TextureAspect::All,
+                },
+                wgpu::Extent3d {
+                    width,
+                    height,
+                    depth_or_array_layers: 1,
+                },
+            );
+            return Ok(());
+        }
+        let params = crate::UniformBuffer::new(self.ctx, "texture copy", &[width, height, 0, 0]);
+        let view = dst.create_view(&wgpu::TextureViewDescriptor::default());
+        let grid = self.ctx.grid_1d(texels, 64);
+        self.dispatch(
+            "gpu/buffer_to_texture.wgsl",
+            "main",
+            &[
+                src.binding(),
+                wgpu::BindingResource::TextureView(&view),
+                params.binding(),
+            ],
+            grid,
+        )
+    }
+
     /// Records zeroing the elements of `buf`.
     pub fn clear<T: bytemuck::Pod>(&mut self, buf: &GpuBuffer<T>) {
         let bytes = buf.size_bytes().next_multiple_of(4);

@@ -38,6 +38,9 @@ pub struct GpuContext {
     pub queue: wgpu::Queue,
     pub limits: wgpu::Limits,
     pub adapter: AdapterSummary,
+    /// The smallest subgroup the device may run, 0 without subgroup support (the device is
+    /// opened with `Features::SUBGROUP` whenever the adapter has it).
+    pub subgroup_min_size: u32,
     pipelines: Mutex<HashMap<(String, String), Arc<wgpu::ComputePipeline>>>,
 }
 
@@ -127,9 +130,15 @@ impl GpuContext {
         };
         let info = adapter.get_info();
         let limits = adapter.limits();
+        let features = adapter.features() & wgpu::Features::SUBGROUP;
+        let subgroup_min_size = if features.contains(wgpu::Features::SUBGROUP) {
+            info.subgroup_min_size
+        } else {
+            0
+        };
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("dpod"),
-            required_features: wgpu::Features::empty(),
+            required_features: features,
             required_limits: limits.clone(),
             memory_hints: wgpu::MemoryHints::Performance,
             ..Default::default()
@@ -155,6 +164,7 @@ impl GpuContext {
             queue,
             limits,
             adapter,
+            subgroup_min_size,
             pipelines: Mutex::new(HashMap::new()),
         })
     }

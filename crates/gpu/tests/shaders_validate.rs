@@ -16,7 +16,7 @@ fn every_embedded_shader_parses_and_validates() {
         };
         let mut validator = naga::valid::Validator::new(
             naga::valid::ValidationFlags::all(),
-            naga::valid::Capabilities::default(),
+            naga::valid::Capabilities::default() | naga::valid::Capabilities::SUBGROUP,
         );
         if let Err(e) = validator.validate(&module) {
             failures.push(format!("{path}: {}", e.emit_to_string(source)));

@@ -1,6 +1,7 @@
 //! Convolution throughput per layer shape: median wall time of one submitted-and-waited batch
 //! holding `REPS` identical dispatches, divided by `REPS`, and GFLOP/s (2 x multiply-adds).
 //! `cargo bench -p dpod-nn --bench conv` (set `DPOD_BENCH_FILTER` to run matching shapes only).
+//! Dense layers the texture GEMM kernel can run are timed with it (`Texture`) and without.
 use dpod_gpu::GpuContext;
 use dpod_nn::io::TensorFile;
 use dpod_nn::{fold_batch_norm, Activation, BinHead, Conv2d, ConvSpec, Recorder, Tensor};
@@ -100,47 +101,59 @@ fn main() {
             .map(|i| ((i * 13 % 29) as f32) * 0.03)
             .collect();
         let xt = Tensor::from_nhwc(&ctx, "x", &x, [s.n, s.hw, s.hw, s.cin]).unwrap();
-        let mut rec = Recorder::new(ctx.clone()).unwrap();
-        rec.set_uniform_weights_min_pixels(0);
-        let flops = layer.flops(s.n, s.hw, s.hw);
-        let reps = ((2e9 / flops) as usize).clamp(1, 20);
-        let mut times = Vec::new();
-        let mut cpu = 0.0;
-        for it in 0..6 {
-            rec.begin();
-            let mut b = ctx.batch("bench");
-            let mut outs = Vec::new();
-            for _ in 0..reps {
-                outs.push(
-                    rec.conv2d(&mut b, &xt, &layer, Activation::Relu, None)
-                        .unwrap(),
-                );
+        let modes: &[bool] = if layer.has_texture_weights() {
+            &[false, true]
+        } else {
+            &[false]
+        };
+        for &texture in modes {
+            let mut rec = Recorder::new(ctx.clone()).unwrap();
+            rec.set_uniform_weights_min_pixels(0);
+            rec.set_texture_conv(texture);
+            let flops = layer.flops(s.n, s.hw, s.hw);
+            let reps = ((2e9 / flops) as usize).clamp(1, 20);
+            let mut times = Vec::new();
+            let mut cpu = 0.0;
+            for it in 0..6 {
+                rec.begin();
+                let mut b = ctx.batch("bench");
+                let mut outs = Vec::new();
+                for _ in 0..reps {
+                    outs.push(
+                        rec.conv2d(&mut b, &xt, &layer, Activation::Relu, None)
+                            .unwrap(),
+                    );
+                }
+                let t = std::time::Instant::now();
+                let c0 = cpu_seconds();
+                b.submit();
+                ctx.wait_idle().unwrap();
+                if it > 0 {
+                    times.push(t.elapsed().as_secs_f64() / reps as f64);
+                    cpu += (cpu_seconds() - c0) / reps as f64;
+                }
             }
-            let t = std::time::Instant::now();
-            let c0 = cpu_seconds();
-            b.submit();
-            ctx.wait_idle().unwrap();
-            if it > 0 {
-                times.push(t.elapsed().as_secs_f64() / reps as f64);
-                cpu += (cpu_seconds() - c0) / reps as f64;
-            }
+            times.sort_by(|a, b| a.total_cmp(b));
+            let med = times[times.len() / 2];
+            let cpu = cpu / times.len() as f64;
+            println!(
+                "{:<26} {:>5} {:>10.3} {:>10.2} {:>12.2} {:>8}",
+                s.name,
+                s.n,
+                med * 1e3,
+                flops / med / 1e9,
+                if cpu > 0.0 {
+                    flops / cpu / 1e9
+                } else {
+                    f64::NAN
+                },
+                if texture {
+                    "Texture".to_string()
+                } else {
+                    format!("{:?}", layer.kind)
+                }
+            );
         }
-        times.sort_by(|a, b| a.total_cmp(b));
-        let med = times[times.len() / 2];
-        let cpu = cpu / times.len() as f64;
-        println!(
-            "{:<26} {:>5} {:>10.3} {:>10.2} {:>12.2} {:>8?}",
-            s.name,
-            s.n,
-            med * 1e3,
-            flops / med / 1e9,
-            if cpu > 0.0 {
-                flops / cpu / 1e9
-            } else {
-                f64::NAN
-            },
-            layer.kind
-        );
     }
     // Fused head: 1x1 conv 64 -> 256 bins + per-pixel softmax / argmax at 64x64.
     if "bin head".contains(&filter) || filter.is_empty() {

@@ -1,7 +1,8 @@
 //! Convolution backward throughput: median wall time of one submitted-and-waited batch of
 //! `reps` identical dX (`conv2d_backward_input`) or dW + db (`conv2d_backward_params`) calls,
 //! divided by `reps`, as GFLOP/s (2 x multiply-adds, the forward count), next to the forward
-//! pass of the same trainable layer. `cargo bench -p dpod-nn --bench conv_grad`.
+//! pass of the same trainable layer, without and (where it applies) with the texture GEMM kernel
+//! (`+tex`). `cargo bench -p dpod-nn --bench conv_grad`.
 use dpod_gpu::{Batch, GpuBuffer, GpuContext};
 use dpod_nn::{Activation, Conv2d, ConvSpec, Recorder, Tensor};
 
@@ -103,30 +104,37 @@ fn main() {
         let dyt = Tensor::from_nhwc(&ctx, "dy", &dy, [s.n, oh, ow, s.cout]).unwrap();
         let gw = GpuBuffer::<f32>::zeros(&ctx, "gw", &[layer.weight_buffer().len()]).unwrap();
         let gb = GpuBuffer::<f32>::zeros(&ctx, "gb", &[layer.bias_buffer().len()]).unwrap();
-        let mut rec = Recorder::new(ctx.clone()).unwrap();
-        let flops = layer.flops(s.n, s.hw, s.hw);
-        let reps = ((1e9 / flops) as usize).clamp(1, 10);
-        let fwd = median(&ctx, reps, |b| {
-            rec.begin();
-            rec.conv2d(b, &xt, &layer, Activation::None, None).unwrap();
-        });
-        let dx = median(&ctx, reps, |b| {
-            rec.begin();
-            rec.conv2d_backward_input(b, &dyt, &layer, xs).unwrap();
-        });
-        let dw = median(&ctx, reps, |b| {
-            rec.begin();
-            rec.conv2d_backward_params(b, &xt, &dyt, &layer, &gw, Some(&gb))
-                .unwrap();
-        });
-        println!(
-            "{:<24} {:>5} {:>11.2} {:>11.2} {:>11.2} {:>10?}",
-            s.name,
-            s.n,
-            flops / fwd / 1e9,
-            flops / dx / 1e9,
-            flops / dw / 1e9,
-            layer.kind
-        );
+        for texture in [false, true] {
+            let mut rec = Recorder::new(ctx.clone()).unwrap();
+            rec.set_texture_conv(texture);
+            let flops = layer.flops(s.n, s.hw, s.hw);
+            let reps = ((1e9 / flops) as usize).clamp(1, 10);
+            let fwd = median(&ctx, reps, |b| {
+                rec.begin();
+                rec.conv2d(b, &xt, &layer, Activation::None, None).unwrap();
+            });
+            let dx = median(&ctx, reps, |b| {
+                rec.begin();
+                rec.conv2d_backward_input(b, &dyt, &layer, xs).unwrap();
+            });
+            let dw = median(&ctx, reps, |b| {
+                rec.begin();
+                rec.conv2d_backward_params(b, &xt, &dyt, &layer, &gw, Some(&gb))
+                    .unwrap();
+            });
+            let used = rec.texture_dispatches() > 0;
+            if texture && !used {
+                continue;
+            }
+            println!(
+                "{:<24} {:>5} {:>11.2} {:>11.2} {:>11.2} {:>10}",
+                s.name,
+                s.n,
+                flops / fwd / 1e9,
+                flops / dx / 1e9,
+                flops / dw / 1e9,
+                format!("{:?}{}", layer.kind, if used { "+tex" } else { "" })
+            );
+        }
     }
 }

@@ -78,6 +78,16 @@ impl ConvSpec {
             kind: None,
         }
     }
+
+    /// Whether a depthwise layer of kernel `kh x kw` with this geometry runs the 3x3 kernels
+    /// `conv_dw3_s{1,2}`: 3x3, dilation 1, equal strides of 1 or 2.
+    pub(crate) fn is_dw3(&self, kh: usize, kw: usize) -> bool {
+        kh == 3
+            && kw == 3
+            && self.dilation == [1, 1]
+            && self.stride[0] == self.stride[1]
+            && (self.stride[0] == 1 || self.stride[0] == 2)
+    }
 }
 
 /// A 2D convolution with bias, weights uploaded once in the layout of its kernel (see
@@ -96,6 +106,13 @@ pub struct Conv2d {
     /// Gemm only, when a block's weights fit 64 KiB: a uniform buffer holding, per block of
     /// `4 * GEMM_QUADS` output channels, `[K][GEMM_QUADS][4]` at `offset = block * stride`.
     pub(crate) weight_ubo: Option<(wgpu::Buffer, u64)>,
+    /// Gemm and GemmStorage, where the device can run `nn/conv_gemm_tex.wgsl`: the packed
+    /// weights `[K][Cout_pad]` as an rgba32float texture of Cout_pad / 4 x K texels. 3x3
+    /// depthwise layers of the `conv_dw3_s{1,2}_tex` kernels: `[9][C]`, C / 4 x 9 texels.
+    pub(crate) weight_tex: Option<wgpu::Texture>,
+    /// Set for trainable layers: the optimiser updates `weight`, so the texture is refreshed
+    /// from it before every use.
+    pub(crate) weights_change: bool,
     pub(crate) bias: GpuBuffer<f32>,
     /// OIHW `[cout, cin / groups, kh, kw]`.
     pub weight_oihw: Vec<f32>,
@@ -232,8 +249,22 @@ impl Conv2d {
             ConvKind::Gemm => Some(weight_blocks(ctx, &data, kh * kw * cin, cout_pad)),
             _ => None,
         };
+        let max_tex = ctx.limits.max_texture_dimension_2d as usize;
+        let weight_tex = match kind {
+            ConvKind::Gemm | ConvKind::GemmStorage
+                if tex_fits(ctx, cin, kh * kw * cin, cout_pad) =>
+            {
+                Some(weight_texture(ctx, &data, kh * kw * cin, cout_pad))
+            }
+            ConvKind::Depthwise if spec.is_dw3(kh, kw) && cout / 4 <= max_tex => {
+                Some(weight_texture(ctx, &data, 9, cout))
+            }
+            _ => None,
+        };
         Ok(Self {
             weight_ubo,
+            weight_tex,
+            weights_change: false,
             cin,
             cout,
             kh,
@@ -246,6 +277,13 @@ impl Conv2d {
             weight_oihw: weight_oihw.to_vec(),
             bias_cpu,
         })
+    }
+
+    /// Whether the layer holds its weights as a texture for a texture kernel: the GEMM one
+    /// (dense, Cin % 8 == 0, subgroups of >= 8 invocations on the device) or the 3x3 depthwise
+    /// ones (stride 1 or 2, dilation 1).
+    pub fn has_texture_weights(&self) -> bool {
+        self.weight_tex.is_some()
     }
 
     /// Output (height, width) for an input of (h, w); errors when the kernel does not fit.
@@ -269,6 +307,62 @@ impl Conv2d {
         let (oh, ow) = self.output_size(h, w).unwrap_or((0, 0));
         2.0 * (n * oh * ow * self.cout * (self.cin / self.spec.groups) * self.kh * self.kw) as f64
     }
+}
+
+/// Whether the texture GEMM kernel (`nn/conv_gemm_tex.wgsl`) can run a dense layer of `cin`
+/// input channels, `k` = KH * KW * Cin and `cout_pad` padded output channels on this device:
+/// subgroups of at least 8 invocations, Cin % 8 == 0, and the weight texture within the limits.
+fn tex_fits(ctx: &GpuContext, cin: usize, k: usize, cout_pad: usize) -> bool {
+    let max = ctx.limits.max_texture_dimension_2d as usize;
+    ctx.subgroup_min_size >= 8 && cin.is_multiple_of(8) && k <= max && cout_pad / 4 <= max
+}
+
+/// Packed weights `[k][cout_pad]` (row-major) as an rgba32float texture of cout_pad / 4 x k
+/// texels (see [`Conv2d::weight_tex`]).
+fn weight_texture(ctx: &GpuContext, data: &[f32], k: usize, cout_pad: usize) -> wgpu::Texture {
+    let tex = rgba32_texture(ctx, "conv weight texture", cout_pad / 4, k);
+    ctx.queue.write_texture(
+        wgpu::TexelCopyTextureInfo {
+            texture: &tex,
+            mip_level: 0,
+            origin: wgpu::Origin3d::ZERO,
+            aspect: wgpu::TextureAspect::All,
+        },
+        bytemuck::cast_slice(data),
+        wgpu::TexelCopyBufferLayout {
+            offset: 0,
+            bytes_per_row: Some((cout_pad * 4) as u32),
+            rows_per_image: None,
+        },
+        tex.size(),
+    );
+    tex
+}
+
+/// An rgba32float texture of `width x height` texels that kernels sample (`textureLoad`) and
+/// that copies and compute kernels (`textureStore`) fill.
+pub(crate) fn rgba32_texture(
+    ctx: &GpuContext,
+    label: &str,
+    width: usize,
+    height: usize,
+) -> wgpu::Texture {
+    ctx.device.create_texture(&wgpu::TextureDescriptor {
+        label: Some(label),
+        size: wgpu::Extent3d {
+            width: width as u32,
+            height: height as u32,
+            depth_or_array_layers: 1,
+        },
+        mip_level_count: 1,
+        sample_count: 1,
+        dimension: wgpu::TextureDimension::D2,
+        format: wgpu::TextureFormat::Rgba32Float,
+        usage: wgpu::TextureUsages::TEXTURE_BINDING
+            | wgpu::TextureUsages::COPY_DST
+            | wgpu::TextureUsages::STORAGE_BINDING,
+        view_formats: &[],
+    })
 }
 
 /// Size of the uniform window a GEMM kernel declares (`array<vec4<f32>, 4096>`).

@@ -2,16 +2,33 @@
 //! round-trips, intermediate tensors coming from a pooled arena.
 use std::sync::Arc;
 
-use dpod_gpu::{Batch, BufferPool, GpuBuffer, GpuContext, UniformBuffer};
+use dpod_gpu::{wgpu, Batch, BufferPool, GpuBuffer, GpuContext, UniformBuffer};
 
 use crate::error::shape_err;
 use crate::{Activation, BinHead, Conv2d, ConvKind, InstanceNorm, Result, Tensor};
 
+/// `ConvParams` of `shaders/nn/conv_common.wgsl`.
 #[repr(C)]
 #[derive(Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
-struct ConvParams {
-    v: [u32; 32],
+pub(crate) struct ConvParams {
+    pub(crate) v: [u32; 32],
 }
+
+impl ConvParams {
+    /// The first 28 fields in the order of `ConvParams` (n, h, w, cin, oh, ow, cout, cout_pad,
+    /// kh, kw, sh, sw, ph, pw, dh, dw, groups, cin_g, cout_g, act, in_cstride, in_coff,
+    /// out_cstride, out_coff, res_cstride, res_coff, has_res, m); the rest zero.
+    pub(crate) fn new(vals: [usize; 28]) -> Self {
+        let mut p = Self::default();
+        for (d, v) in p.v.iter_mut().zip(vals) {
+            *d = u(v);
+        }
+        p
+    }
+}
+
+/// Index of `m` (output pixels) in [`ConvParams`].
+pub(crate) const CP_M: usize = 27;
 
 #[repr(C)]
 #[derive(Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
@@ -56,6 +73,9 @@ pub(crate) fn max_pool_output(
 /// and output-channel quads per invocation.
 pub(crate) const GEMM_PIXELS: usize = 4;
 pub(crate) const GEMM_QUADS: usize = 2;
+/// Register tile of the texture GEMM kernel (`crates/nn/tools/gen_gemm_tex.py`).
+const TEX_PIXELS: usize = 8;
+const TEX_QUADS: usize = 4;
 /// Pixels per invocation of the fused bin head (`crates/nn/tools/gen_head.py`).
 const HEAD_PIXELS: usize = 4;
 /// Output pixels per invocation of the 3x3 depthwise kernels (`crates/nn/tools/gen_dw.py`).
@@ -83,6 +103,12 @@ pub struct Recorder {
     next: usize,
     free: Vec<String>,
     ubo_min_pixels: usize,
+    texture_conv: bool,
+    /// Input textures of the texture GEMM kernel, handed out in order after `begin` like the
+    /// arena tensors (`next_texture` is the cursor).
+    textures: Vec<wgpu::Texture>,
+    next_texture: usize,
+    texture_dispatches: usize,
     dummy: GpuBuffer<f32>,
     poison: Option<f32>,
     /// Largest tensor seen, in floats per image (for sizing batches).
@@ -98,6 +124,10 @@ impl Recorder {
             next: 0,
             free: Vec::new(),
             ubo_min_pixels: 16384,
+            texture_conv: std::env::var("DPOD_TEXTURE_CONV").map_or(true, |v| v != "0"),
+            textures: Vec::new(),
+            next_texture: 0,
+            texture_dispatches: 0,
             dummy,
             poison: None,
             peak_per_image: 0,
@@ -117,6 +147,7 @@ impl Recorder {
     /// Starts a new pass: arena slots are handed out from the first again.
     pub fn begin(&mut self) {
         self.next = 0;
+        self.next_texture = 0;
         self.free.clear();
     }
 
@@ -137,6 +168,161 @@ impl Recorder {
     /// layers. 0 always uses the uniform windows (tests).
     pub fn set_uniform_weights_min_pixels(&mut self, pixels: usize) {
         self.ubo_min_pixels = pixels;
+    }
+
+    /// Whether dense convolutions with Cin % 8 == 0 run the texture GEMM kernel
+    /// (`nn/conv_gemm_tex.wgsl`) where the device supports it (default true unless the
+    /// environment sets `DPOD_TEXTURE_CONV=0`; false runs the storage / uniform-buffer kernels,
+    /// for comparison).
+    pub fn set_texture_conv(&mut self, enabled: bool) {
+        self.texture_conv = enabled;
+    }
+
+    pub(crate) fn texture_conv_enabled(&self) -> bool {
+        self.texture_conv
+    }
+
+    /// Whether the texture GEMM kernel is enabled and can read `x` (Cin % 8 == 0, the texture
+    /// of `x` within the device's limits).
+    pub(crate) fn texture_input_fits(&self, x: &Tensor) -> bool {
+        let max = self.ctx.limits.max_texture_dimension_2d as usize;
+        self.texture_conv
+            && self.ctx.subgroup_min_size >= 8
+            && x.c.is_multiple_of(8)
+            && x.w * x.c / 4 <= max
+            && x.n * x.h <= max
+    }
+
+    /// Records `nn/conv_gemm_tex.wgsl`: `x` copied into an input texture, weights `wtex`
+    /// (`[K][cout_pad / 4]` texels), `params` the convolution's [`ConvParams`] (input channel
+    /// stride `x.c`, no input offset); one dispatch for all output-channel blocks.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn texture_conv_dispatch(
+        &mut self,
+        b: &mut Batch<'_>,
+        x: &Tensor,
+        wtex: &wgpu::Texture,
+        bias: &GpuBuffer<f32>,
+        residual: Option<&Tensor>,
+        out: &Tensor,
+        params: &ConvParams,
+        cout_pad: usize,
+    ) -> Result<()> {
+        let m = params.v[CP_M] as u64;
+        let pix = self.ctx.grid_1d(m, 64 * TEX_PIXELS as u32);
+        let z = u(cout_pad / (4 * TEX_QUADS));
+        let grid = [pix[0], pix[1], z];
+        let shader = "nn/conv_gemm_tex.wgsl";
+        self.dispatch_conv_texture(b, shader, x, wtex, bias, residual, out, params, grid)
+    }
+
+    /// Records the texture convolution `shader` (bindings: input texture copied from `x`,
+    /// weight texture, bias, residual, output, params).
+    #[allow(clippy::too_many_arguments)]
+    fn dispatch_conv_texture(
+        &mut self,
+        b: &mut Batch<'_>,
+        shader: &str,
+        x: &Tensor,
+        wtex: &wgpu::Texture,
+        bias: &GpuBuffer<f32>,
+        residual: Option<&Tensor>,
+        out: &Tensor,
+        params: &ConvParams,
+        grid: [u32; 3],
+    ) -> Result<()> {
+        let xv = self.texture_copy(b, x)?;
+        let wv = wtex.create_view(&wgpu::TextureViewDescriptor::default());
+        let ub = self.uniform(params);
+        let bindings = [
+            wgpu::BindingResource::TextureView(&xv),
+            wgpu::BindingResource::TextureView(&wv),
+            bias.binding(),
+            residual.map_or(self.dummy.binding(), |r| r.buffer().binding()),
+            out.buffer().binding(),
+            ub.binding(),
+        ];
+        b.dispatch(shader, "main", &bindings, grid)?;
+        self.count_texture_dispatch();
+        Ok(())
+    }
+
+    /// Records `nn/conv_dw3_s{stride}_tex.wgsl` (3x3 depthwise, `stride` 1 or 2): `x` copied
+    /// into an input texture, weights `wtex` (C / 4 x 9 texels), `params` the layer's
+    /// [`ConvParams`] (input channel stride `x.c`, no input offset).
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn dw3_texture_dispatch(
+        &mut self,
+        b: &mut Batch<'_>,
+        x: &Tensor,
+        wtex: &wgpu::Texture,
+        bias: &GpuBuffer<f32>,
+        residual: Option<&Tensor>,
+        out: &Tensor,
+        params: &ConvParams,
+        stride: usize,
+    ) -> Result<()> {
+        let (oh, ow, c) = (
+            params.v[4] as usize,
+            params.v[5] as usize,
+            params.v[6] as usize,
+        );
+        let tiles = x.n * oh * ow.div_ceil(DW_TILE);
+        let g = self.ctx.grid_1d(tiles as u64, 64);
+        let shader = if stride == 1 {
+            "nn/conv_dw3_s1_tex.wgsl"
+        } else {
+            "nn/conv_dw3_s2_tex.wgsl"
+        };
+        let grid = [g[0], g[1], u(c / 4)];
+        self.dispatch_conv_texture(b, shader, x, wtex, bias, residual, out, params, grid)
+    }
+
+    pub(crate) fn count_texture_dispatch(&mut self) {
+        self.texture_dispatches += 1;
+    }
+
+    /// How many convolution kernels (forward, dX or dW) this recorder has run with textures so
+    /// far.
+    pub fn texture_dispatches(&self) -> usize {
+        self.texture_dispatches
+    }
+
+    /// Records a copy of `t` (C % 4 == 0) into the next texture of this pass, texel
+    /// (ix * C / 4 + c, n * H + iy) = channels 4c .. 4c + 3 of pixel (n, iy, ix), and returns its
+    /// view.
+    pub(crate) fn texture_copy(
+        &mut self,
+        b: &mut Batch<'_>,
+        t: &Tensor,
+    ) -> Result<wgpu::TextureView> {
+        let (tw, th) = (u(t.w * t.c / 4), u(t.n * t.h));
+        let tex = self.texture(tw, th);
+        b.copy_to_texture(t.buffer(), &tex, tw, th)?;
+        Ok(tex.create_view(&wgpu::TextureViewDescriptor::default()))
+    }
+
+    /// The next texture of this pass, `width x height` rgba32float texels.
+    pub(crate) fn texture(&mut self, width: u32, height: u32) -> wgpu::Texture {
+        let i = self.next_texture;
+        self.next_texture += 1;
+        if let Some(t) = self.textures.get(i) {
+            if t.width() == width && t.height() == height {
+                return t.clone();
+            }
+        }
+        let t = crate::layers::rgba32_texture(
+            &self.ctx,
+            "nn input texture",
+            width as usize,
+            height as usize,
+        );
+        if i < self.textures.len() {
+            self.textures[i] = t.clone();
+        } else {
+            self.textures.push(t.clone());
+        }
+        t
     }
 
     /// Fills every tensor handed out from now on with `value` before use (tests: NaN poison).
@@ -306,9 +492,27 @@ impl Recorder {
             residual.is_some() as usize,
             m,
         ];
-        let mut params = ConvParams::default();
-        for (d, v) in params.v.iter_mut().zip(pv) {
-            *d = u(v);
+        let mut params = ConvParams::new(pv);
+        let dense = matches!(layer.kind, ConvKind::Gemm | ConvKind::GemmStorage);
+        if let Some(wtex) = layer
+            .weight_tex
+            .as_ref()
+            .filter(|_| dense && self.texture_input_fits(x))
+        {
+            if layer.weights_change {
+                let k = layer.kh * layer.kw * layer.cin;
+                b.copy_to_texture(&layer.weight, wtex, u(layer.cout_pad / 4), u(k))?;
+            }
+            return self.texture_conv_dispatch(
+                b,
+                x,
+                wtex,
+                &layer.bias,
+                residual,
+                out,
+                &params,
+                layer.cout_pad,
+            );
         }
         let res = || residual.map_or(self.dummy.binding(), |r| r.buffer().binding());
         let pix = self.ctx.grid_1d(m as u64, 64 * GEMM_PIXELS as u32);
@@ -365,12 +569,27 @@ impl Recorder {
             }
             ConvKind::Depthwise => {
                 let sp = &layer.spec;
-                let dw3 = layer.kh == 3
-                    && layer.kw == 3
-                    && sp.dilation == [1, 1]
-                    && sp.stride[0] == sp.stride[1]
-                    && (sp.stride[0] == 1 || sp.stride[0] == 2);
-                if dw3 {
+                let dw3 = sp.is_dw3(layer.kh, layer.kw);
+                let max = self.ctx.limits.max_texture_dimension_2d as usize;
+                let tex = layer
+                    .weight_tex
+                    .as_ref()
+                    .filter(|_| self.texture_conv && x.w * x.c / 4 <= max && x.n * x.h <= max);
+                if let (true, Some(wtex)) = (dw3, tex) {
+                    if layer.weights_change {
+                        b.copy_to_texture(&layer.weight, wtex, u(layer.cout / 4), 9)?;
+                    }
+                    self.dw3_texture_dispatch(
+                        b,
+                        x,
+                        wtex,
+                        &layer.bias,
+                        residual,
+                        out,
+                        &params,
+                        sp.stride[0],
+                    )?;
+                } else if dw3 {
                     let tiles = x.n * oh * ow.div_ceil(DW_TILE);
                     let g = self.ctx.grid_1d(tiles as u64, 64);
                     let shader = if sp.stride[0] == 1 {
@@ -696,7 +915,7 @@ pub(crate) mod wgpu_binding {
 
 #[cfg(test)]
 mod tests {
-    use super::{GEMM_PIXELS, GEMM_QUADS};
+    use super::{GEMM_PIXELS, GEMM_QUADS, TEX_PIXELS, TEX_QUADS};
 
     #[test]
     fn generated_gemm_kernels_match_the_tile_constants() {
@@ -713,5 +932,11 @@ mod tests {
                 "{name} was generated with another tile than {tile}"
             );
         }
+        let tile = format!("(P = {TEX_PIXELS}, Q = {TEX_QUADS})");
+        let src = dpod_gpu::shaders::source("nn/conv_gemm_tex.wgsl").expect("embedded");
+        assert!(
+            src.contains(&tile),
+            "conv_gemm_tex.wgsl was generated with another tile than {tile}"
+        );
     }
 }

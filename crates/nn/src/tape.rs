@@ -101,9 +101,11 @@ impl Params {
         &mut self,
         ctx: &GpuContext,
         name: &str,
-        conv: Conv2d,
+        mut conv: Conv2d,
         train_bias: bool,
     ) -> Result<ConvId> {
+        // The optimiser updates the weight buffer in place: textures copied from it go stale.
+        conv.weights_change = true;
         let weight = Param::new(ctx, format!("{name}.weight"), conv.weight_buffer())?;
         let bias = if train_bias {
             Some(Param::new(ctx, format!("{name}.bias"), conv.bias_buffer())?)

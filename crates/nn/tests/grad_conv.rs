@@ -139,7 +139,9 @@ struct GpuGrads {
     grad_b: Vec<f32>,
 }
 
-/// Runs both backward ops of `layer` once (grad buffers pre-filled with `w0` / `b0`).
+/// Runs both backward ops of `layer` once (grad buffers pre-filled with `w0` / `b0`), with the
+/// texture GEMM kernel enabled or not.
+#[allow(clippy::too_many_arguments)]
 fn gpu_backward(
     ctx: &Arc<GpuContext>,
     layer: &Conv2d,
@@ -148,19 +150,59 @@ fn gpu_backward(
     dy: &[f32],
     w0: &[f32],
     b0: &[f32],
+    texture: bool,
 ) -> GpuGrads {
     let (oh, ow) = layer.output_size(xs[1], xs[2]).unwrap();
     let mut rec = Recorder::new(ctx.clone()).unwrap();
     rec.set_poison(Some(f32::NAN));
+    rec.set_texture_conv(texture);
     let xt = Tensor::from_nhwc(ctx, "x", x, xs).unwrap();
     let dyt = Tensor::from_nhwc(ctx, "dy", dy, [xs[0], oh, ow, layer.cout]).unwrap();
     let gw = GpuBuffer::from_vec(ctx, "grad w", w0).unwrap();
     let gb = GpuBuffer::from_vec(ctx, "grad b", b0).unwrap();
     let mut b = ctx.batch("conv backward test");
     let dx = rec.conv2d_backward_input(&mut b, &dyt, layer, xs).unwrap();
+    let dx_texture = rec.texture_dispatches() > 0;
     rec.conv2d_backward_params(&mut b, &xt, &dyt, layer, &gw, Some(&gb))
         .unwrap();
+    let dw_texture = rec.texture_dispatches() > usize::from(dx_texture);
     b.submit();
+    // dX runs the texture GEMM kernel for dense stride-1 layers with Cout % 8 == 0 and padding
+    // within the dilated kernel, where the adapter has subgroups of >= 8.
+    // dW runs it for dense layers with Cin % 8 == 0 and Cout % 16 == 0.
+    let s = &layer.spec;
+    let dense = texture
+        && ctx.subgroup_min_size >= 8
+        && matches!(layer.kind, ConvKind::Gemm | ConvKind::GemmStorage);
+    let expect_dx = dense
+        && s.stride == [1, 1]
+        && layer.cout.is_multiple_of(8)
+        && s.pad[0] <= s.dilation[0] * (layer.kh - 1)
+        && s.pad[2] <= s.dilation[1] * (layer.kw - 1);
+    // 3x3 depthwise stride-1 dX runs the texture depthwise kernel (no subgroups needed).
+    let expect_dx = expect_dx
+        || (texture
+            && layer.kind == ConvKind::Depthwise
+            && [layer.kh, layer.kw] == [3, 3]
+            && s.dilation == [1, 1]
+            && s.stride == [1, 1]
+            && s.pad[0] <= 2
+            && s.pad[2] <= 2);
+    let dw3 = texture
+        && layer.kind == ConvKind::Depthwise
+        && [layer.kh, layer.kw] == [3, 3]
+        && s.dilation == [1, 1]
+        && s.stride[0] == s.stride[1]
+        && s.stride[0] <= 2;
+    let expect_dw = (dense && layer.cin.is_multiple_of(8) && layer.cout.is_multiple_of(16)) || dw3;
+    assert_eq!(
+        (dx_texture, dw_texture),
+        (expect_dx, expect_dw),
+        "texture {texture}: (dX, dW) kernel choice for {:?} {} -> {}",
+        s,
+        layer.cin,
+        layer.cout
+    );
     GpuGrads {
         dx: dx.read_nhwc(ctx).unwrap(),
         grad_w: gw.read(ctx).unwrap(),
@@ -189,25 +231,27 @@ fn run_case(ctx: &Arc<GpuContext>, r: &mut ChaCha8Rng, c: &Case, kind: ConvKind)
     let db_packed = packed.bias_buffer().read(ctx).unwrap();
     let w0 = rand_vec(r, layer.weight_buffer().len());
     let b0 = rand_vec(r, layer.bias_buffer().len());
-    let got = gpu_backward(ctx, &layer, &x, xs, &dy, &w0, &b0);
-    let what = format!("{kind:?} {c:?}");
-    assert_close(&got.dx, &dx_ref, 1e-4, &format!("dx {what}"));
-    // += semantics: the pre-filled values stay, padding entries get exactly zero gradient.
-    let dw_scale = 1.0 + dw_ref.iter().fold(0.0f64, |a, v| a.max(v.abs()));
-    for (i, ((&g, &p), &d)) in got.grad_w.iter().zip(&w0).zip(&dw_packed).enumerate() {
-        let want = p as f64 + d as f64;
-        assert!(
-            (g as f64 - want).abs() <= 1e-4 * (dw_scale + 1.0),
-            "dw {what}: packed element {i}: gpu {g} vs {want}"
-        );
-    }
-    let db_scale = 1.0 + db_ref.iter().fold(0.0f64, |a, v| a.max(v.abs()));
-    for (i, ((&g, &p), &d)) in got.grad_b.iter().zip(&b0).zip(&db_packed).enumerate() {
-        let want = p as f64 + d as f64;
-        assert!(
-            (g as f64 - want).abs() <= 1e-4 * (db_scale + 1.0),
-            "db {what}: element {i}: gpu {g} vs {want}"
-        );
+    for texture in [false, true] {
+        let got = gpu_backward(ctx, &layer, &x, xs, &dy, &w0, &b0, texture);
+        let what = format!("{kind:?} texture {texture} {c:?}");
+        assert_close(&got.dx, &dx_ref, 1e-4, &format!("dx {what}"));
+        // += semantics: the pre-filled values stay, padding entries get exactly zero gradient.
+        let dw_scale = 1.0 + dw_ref.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        for (i, ((&g, &p), &d)) in got.grad_w.iter().zip(&w0).zip(&dw_packed).enumerate() {
+            let want = p as f64 + d as f64;
+            assert!(
+                (g as f64 - want).abs() <= 1e-4 * (dw_scale + 1.0),
+                "dw {what}: packed element {i}: gpu {g} vs {want}"
+            );
+        }
+        let db_scale = 1.0 + db_ref.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        for (i, ((&g, &p), &d)) in got.grad_b.iter().zip(&b0).zip(&db_packed).enumerate() {
+            let want = p as f64 + d as f64;
+            assert!(
+                (g as f64 - want).abs() <= 1e-4 * (db_scale + 1.0),
+                "db {what}: element {i}: gpu {g} vs {want}"
+            );
+        }
     }
 }
 
@@ -228,6 +272,32 @@ fn dense_backward_matches_reference() {
         case(2, [10, 9], 8, 12, [1, 1], s(2, 0, 1, 1)),
         case(1, [3, 3], 16, 48, [3, 3], s(2, 0, 1, 1)),
         case(2, [9, 7], 20, 24, [3, 3], s(2, 1, 1, 1)),
+        // Stride 1, Cout % 8 == 0: dX as a convolution by the texture kernel.
+        case(2, [9, 11], 16, 24, [3, 3], s(1, 1, 1, 1)),
+        case(2, [17, 16], 32, 32, [3, 3], s(1, 1, 1, 1)),
+        case(2, [8, 8], 5, 8, [5, 5], s(1, 4, 2, 1)),
+        case(
+            1,
+            [7, 9],
+            8,
+            16,
+            [2, 3],
+            spec([1, 1], [0, 1, 2, 0], [1, 2], 1),
+        ),
+        // Padding beyond the kernel: the transposed-GEMM kernel even with textures on.
+        case(1, [5, 4], 8, 8, [3, 3], s(1, 3, 1, 1)),
+        // Cout % 16 == 0: dW by the texture kernel, with stride, dilation, padding, 1x1.
+        case(2, [9, 7], 8, 16, [3, 3], s(2, 1, 1, 1)),
+        case(2, [10, 13], 16, 32, [5, 5], s(1, 4, 2, 1)),
+        case(3, [7, 5], 24, 16, [1, 1], s(1, 0, 1, 1)),
+        case(
+            1,
+            [11, 9],
+            8,
+            16,
+            [2, 3],
+            spec([2, 1], [0, 1, 2, 0], [1, 2], 1),
+        ),
     ] {
         run_case(&ctx, &mut r, &c, ConvKind::GemmStorage);
     }
@@ -250,6 +320,17 @@ fn depthwise_and_grouped_backward_match_reference() {
             [3, 3],
             spec([2, 2], [0, 1, 0, 1], [1, 1], 16),
         ),
+        // 3x3 stride 1: dX by the texture depthwise kernel, padding 1, asymmetric, 2.
+        case(2, [17, 13], 32, 32, [3, 3], s(1, 1, 1, 32)),
+        case(
+            1,
+            [7, 9],
+            8,
+            8,
+            [3, 3],
+            spec([1, 1], [0, 1, 2, 0], [1, 1], 8),
+        ),
+        case(1, [6, 5], 16, 16, [3, 3], s(1, 2, 1, 16)),
     ] {
         run_case(&ctx, &mut r, &c, ConvKind::Depthwise);
         run_case(&ctx, &mut r, &c, ConvKind::Direct);
@@ -336,8 +417,8 @@ fn backward_is_deterministic_and_rejects_bad_shapes() {
     let dy = rand_vec(&mut r, 2 * 12 * 10 * 24);
     let w0 = vec![0.0; layer.weight_buffer().len()];
     let b0 = vec![0.0; layer.bias_buffer().len()];
-    let a = gpu_backward(&ctx, &layer, &x, xs, &dy, &w0, &b0);
-    let b = gpu_backward(&ctx, &layer, &x, xs, &dy, &w0, &b0);
+    let a = gpu_backward(&ctx, &layer, &x, xs, &dy, &w0, &b0, true);
+    let b = gpu_backward(&ctx, &layer, &x, xs, &dy, &w0, &b0, true);
     let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
     assert_eq!(bits(&a.dx), bits(&b.dx));
     assert_eq!(bits(&a.grad_w), bits(&b.grad_w));

@@ -427,7 +427,7 @@ fn loss_and_adam_shaders_validate_with_naga() {
             .unwrap_or_else(|e| panic!("{path}: {}", e.emit_to_string(source)));
         naga::valid::Validator::new(
             naga::valid::ValidationFlags::all(),
-            naga::valid::Capabilities::default(),
+            naga::valid::Capabilities::default() | naga::valid::Capabilities::SUBGROUP,
         )
         .validate(&module)
         .unwrap_or_else(|e| panic!("{path}: {}", e.emit_to_string(source)));

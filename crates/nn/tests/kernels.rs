@@ -54,7 +54,13 @@ struct Case {
     kind: ConvKind,
 }
 
+/// The storage / uniform-window kernels (the texture kernel switched off).
 fn run_conv(ctx: &Arc<GpuContext>, r: &mut ChaCha8Rng, c: &Case) {
+    run_conv_with(ctx, r, c, false);
+}
+
+/// `texture`: run the texture GEMM kernel, asserting that it ran where the adapter supports it.
+fn run_conv_with(ctx: &Arc<GpuContext>, r: &mut ChaCha8Rng, c: &Case, texture: bool) {
     let g = c.spec.groups;
     let wshape = [c.cout, c.cin / g, c.k[0], c.k[1]];
     let wt = rand_vec(r, wshape.iter().product());
@@ -78,6 +84,10 @@ fn run_conv(ctx: &Arc<GpuContext>, r: &mut ChaCha8Rng, c: &Case) {
     );
     assert_eq!(shape, [c.n, oh, ow, c.cout]);
     let mut rec = recorder(ctx);
+    rec.set_texture_conv(texture);
+    if texture && c.kind != ConvKind::Depthwise {
+        assert_texture_kernel(ctx, &layer);
+    }
     let xt = Tensor::from_nhwc(ctx, "x", &x, [c.n, c.h, c.w, c.cin]).unwrap();
     let rt = res
         .as_ref()
@@ -86,8 +96,13 @@ fn run_conv(ctx: &Arc<GpuContext>, r: &mut ChaCha8Rng, c: &Case) {
     let y = rec.conv2d(&mut b, &xt, &layer, c.act, rt.as_ref()).unwrap();
     b.submit();
     let got = y.read_nhwc(ctx).unwrap();
+    assert_eq!(
+        rec.texture_dispatches() > 0,
+        texture && layer.has_texture_weights(),
+        "texture kernel choice"
+    );
     let what = format!(
-        "{:?} n{} {}x{} {}->{} k{:?} {:?} {:?} res {}",
+        "{:?} texture {texture} n{} {}x{} {}->{} k{:?} {:?} {:?} res {}",
         c.kind, c.n, c.h, c.w, c.cin, c.cout, c.k, c.spec, c.act, c.residual
     );
     assert_close(&got, &want, 2e-4, &what);
@@ -156,6 +171,113 @@ fn gemm_conv_matches_cpu() {
     }
 }
 
+/// The texture kernel needs subgroups of >= 8 invocations (lavapipe on 256-bit CPUs has them);
+/// elsewhere the layer must not claim it, and the test says the kernel was not exercised.
+#[track_caller]
+fn assert_texture_kernel(ctx: &GpuContext, layer: &Conv2d) {
+    if ctx.subgroup_min_size >= 8 {
+        assert!(layer.has_texture_weights(), "layer without texture weights");
+    } else {
+        assert!(!layer.has_texture_weights());
+        eprintln!(
+            "NOTE: {} has subgroups of {} (< 8): texture GEMM kernel not exercised",
+            ctx.adapter, ctx.subgroup_min_size
+        );
+    }
+}
+
+#[test]
+fn texture_gemm_conv_matches_cpu() {
+    let ctx = ctx();
+    let mut r = rng();
+    let s = ConvSpec::new;
+    let asym = ConvSpec {
+        stride: [2, 1],
+        pad: [0, 1, 2, 0],
+        dilation: [1, 2],
+        groups: 1,
+        kind: Option::None,
+    };
+    use Activation::*;
+    for kind in [ConvKind::Gemm, ConvKind::GemmStorage] {
+        for c in [
+            // 198 output pixels (under one workgroup's 512), input rows of 352 bytes: the
+            // compute copy into the texture.
+            case(2, [9, 11], 8, 20, [3, 3], s(1, 1, 1, 1), Relu, false, kind),
+            // Rows of 1024 bytes: the transfer copy; several workgroups, ragged tail.
+            case(
+                3,
+                [17, 16],
+                16,
+                40,
+                [3, 3],
+                s(1, 1, 1, 1),
+                Relu6,
+                true,
+                kind,
+            ),
+            case(3, [7, 5], 24, 16, [1, 1], s(1, 0, 1, 1), None, true, kind),
+            case(
+                1,
+                [13, 10],
+                32,
+                17,
+                [3, 3],
+                s(2, 1, 1, 1),
+                Relu6,
+                false,
+                kind,
+            ),
+            case(2, [6, 7], 8, 33, [2, 3], asym, Relu, true, kind),
+            case(2, [8, 8], 16, 9, [5, 5], s(1, 4, 2, 1), None, false, kind),
+            case(1, [3, 3], 64, 48, [3, 3], s(2, 0, 1, 1), Relu6, false, kind),
+            case(2, [33, 31], 8, 64, [7, 7], s(2, 3, 1, 1), Relu, false, kind),
+        ] {
+            run_conv_with(&ctx, &mut r, &c, true);
+        }
+    }
+}
+
+#[test]
+fn texture_gemm_follows_weight_updates_of_trainable_layers() {
+    // A trainable layer's weights change in place (the optimiser); the texture copy must follow.
+    let ctx = ctx();
+    let mut r = rng();
+    let (n, h, w, cin, cout) = (2, 6, 9, 16, 24);
+    let spec = ConvSpec::new(1, 1, 1, 1);
+    let x = rand_vec(&mut r, n * h * w * cin);
+    let xt = Tensor::from_nhwc(&ctx, "x", &x, [n, h, w, cin]).unwrap();
+    let w0 = rand_vec(&mut r, cout * cin * 9);
+    let bias = rand_vec(&mut r, cout);
+    let layer = Conv2d::trainable(&ctx, &w0, Some(&bias), [cout, cin, 3, 3], spec).unwrap();
+    assert_texture_kernel(&ctx, &layer);
+    let mut rec = recorder(&ctx);
+    for step in 0..3 {
+        let w1 = rand_vec(&mut r, cout * cin * 9);
+        let packed = Conv2d::trainable(&ctx, &w1, Some(&bias), [cout, cin, 3, 3], spec).unwrap();
+        let data = packed.weight_buffer().read(&ctx).unwrap();
+        layer.weight_buffer().write(&ctx, &data).unwrap();
+        rec.begin();
+        let mut b = ctx.batch("trainable texture conv");
+        let y = rec
+            .conv2d(&mut b, &xt, &layer, Activation::None, None)
+            .unwrap();
+        b.submit();
+        let got = y.read_nhwc(&ctx).unwrap();
+        let (want, _) = reference::conv2d(
+            &x,
+            [n, h, w, cin],
+            &w1,
+            &bias,
+            [cout, cin, 3, 3],
+            &layer.spec,
+            Activation::None,
+            None,
+        );
+        assert_close(&got, &want, 2e-4, &format!("step {step}"));
+    }
+}
+
 #[test]
 fn gemm_falls_back_to_storage_weights_for_large_k() {
     let ctx = ctx();
@@ -219,8 +341,32 @@ fn depthwise_conv_matches_cpu() {
             false,
             d,
         ),
+        case(
+            2,
+            [17, 13],
+            32,
+            32,
+            [3, 3],
+            ConvSpec::new(1, 1, 1, 32),
+            Relu6,
+            true,
+            d,
+        ),
+        case(
+            1,
+            [15, 22],
+            20,
+            20,
+            [3, 3],
+            ConvSpec::new(2, 1, 1, 20),
+            None,
+            false,
+            d,
+        ),
     ] {
+        // The storage kernels and, for 3x3, the texture variants.
         run_conv(&ctx, &mut r, &c);
+        run_conv_with(&ctx, &mut r, &c, true);
     }
 }
 
@@ -527,7 +673,7 @@ fn every_nn_shader_validates_with_naga() {
             .unwrap_or_else(|e| panic!("{path}: {}", e.emit_to_string(source)));
         naga::valid::Validator::new(
             naga::valid::ValidationFlags::all(),
-            naga::valid::Capabilities::default(),
+            naga::valid::Capabilities::default() | naga::valid::Capabilities::SUBGROUP,
         )
         .validate(&module)
         .unwrap_or_else(|e| panic!("{path}: {}", e.emit_to_string(source)));

@@ -1,12 +1,12 @@
 #!/usr/bin/env python3
-"""Generates shaders/nn/conv_dw3_s{1,2}.wgsl: depthwise 3x3 convolution (dilation 1, stride 1
+"""Generates shaders/nn/conv_dw3_s{1,2}.wgsl and their texture variants conv_dw3_s{1,2}_tex.wgsl: depthwise 3x3 convolution (dilation 1, stride 1
 or 2), four output pixels along a row x four channels per invocation, so that neighbouring
 outputs share their input loads. Run from the repository root: python3 crates/nn/tools/gen_dw.py"""
 
 T = 4  # output pixels per invocation
 
 
-def gen(s):
+def gen(s, tex=False):
     cols = (T - 1) * s + 3
     o = []
     e = o.append
@@ -16,9 +16,7 @@ def gen(s):
 // (workgroup_id.z), loading the {cols} x 3 input vec4 they share once. Weights [3][3][C],
 // bias [C]. Tail tiles are clamped for the computation and skipped at the store.
 #include "nn/conv_common.wgsl"
-@group(0) @binding(0) var<storage, read> x: array<vec4<f32>>;
-@group(0) @binding(1) var<storage, read> wt: array<vec4<f32>>;
-@group(0) @binding(2) var<storage, read> bias: array<vec4<f32>>;
+{{BINDINGS}}@group(0) @binding(2) var<storage, read> bias: array<vec4<f32>>;
 
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
@@ -34,20 +32,29 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let c4 = p.cout / 4u;
     let cs4 = p.in_cstride / 4u;
     let co4 = p.in_coff / 4u;
-    let bq = bias[q];""")
+    let bq = bias[q];""".replace("{BINDINGS}", BIND_TEX if tex else BIND_SSBO))
     for j in range(T):
         e(f"    var a{j} = bq;")
     e(f"    let ix0 = i32(ox0 * {s}u) - i32(p.pw);")
     for ky in range(3):
         e(f"    let iy{ky} = i32(oy * {s}u + {ky}u) - i32(p.ph);")
         e(f"    let vy{ky} = iy{ky} >= 0 && iy{ky} < i32(p.h);")
-        e(f"    let row{ky} = (n * p.h + u32(max(iy{ky}, 0))) * p.w;")
+        if tex:
+            e(f"    let ty{ky} = select(0i, i32(n * p.h) + iy{ky}, vy{ky});")
+        else:
+            e(f"    let row{ky} = (n * p.h + u32(max(iy{ky}, 0))) * p.w;")
         for kx in range(3):
-            e(f"    let w{ky}{kx} = wt[{ky * 3 + kx}u * c4 + q];")
+            if tex:
+                e(f"    let w{ky}{kx} = textureLoad(wtex, vec2<i32>(i32(q), {ky * 3 + kx}), 0);")
+            else:
+                e(f"    let w{ky}{kx} = wt[{ky * 3 + kx}u * c4 + q];")
         for c in range(cols):
             e(f"    let ix{ky}_{c} = ix0 + {c};")
             e(f"    let v{ky}_{c} = vy{ky} && ix{ky}_{c} >= 0 && ix{ky}_{c} < i32(p.w);")
-            e(f"    let x{ky}_{c} = x[select(0u, (row{ky} + u32(ix{ky}_{c})) * cs4 + co4 + q, v{ky}_{c})] * select(0.0, 1.0, v{ky}_{c});")
+            if tex:
+                e(f"    let x{ky}_{c} = textureLoad(xt, vec2<i32>(select(0i, ix{ky}_{c} * i32(cs4) + i32(co4 + q), v{ky}_{c}), ty{ky}), 0) * select(0.0, 1.0, v{ky}_{c});")
+            else:
+                e(f"    let x{ky}_{c} = x[select(0u, (row{ky} + u32(ix{ky}_{c})) * cs4 + co4 + q, v{ky}_{c})] * select(0.0, 1.0, v{ky}_{c});")
         for j in range(T):
             for kx in range(3):
                 e(f"    a{j} = fma(x{ky}_{j * s + kx}, w{ky}{kx}, a{j});")
@@ -61,5 +68,17 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     return "\n".join(o) + "\n"
 
 
+BIND_SSBO = """@group(0) @binding(0) var<storage, read> x: array<vec4<f32>>;
+@group(0) @binding(1) var<storage, read> wt: array<vec4<f32>>;
+"""
+BIND_TEX = """// Texture variant (lavapipe: texel fetches are vectorised gathers, storage loads at
+// per-invocation addresses a loop over the SIMD lanes): x is an rgba32float texture, texel
+// (ix * in_cstride / 4 + in_coff / 4 + q, n * H + iy) = channels 4q .. 4q + 3 of pixel
+// (n, iy, ix); the weights a texture of C / 4 x 9 texels, texel (q, tap).
+@group(0) @binding(0) var xt: texture_2d<f32>;
+@group(0) @binding(1) var wtex: texture_2d<f32>;
+"""
+
 for s in (1, 2):
     open(f"shaders/nn/conv_dw3_s{s}.wgsl", "w").write(gen(s))
+    open(f"shaders/nn/conv_dw3_s{s}_tex.wgsl", "w").write(gen(s, tex=True))

@@ -12,7 +12,7 @@ struct GradConvParams {
     pt: u32, pl: u32, dh: u32, dw: u32,
     groups: u32, cin_g: u32, cout_g: u32, cinp: u32,
     nchunk: u32, rows: u32, tiles: u32, nb: u32,
-    nby: u32, wlen: u32, total: u32, _p0: u32,
+    nby: u32, wlen: u32, total: u32, flip: u32,
     _p1: u32, _p2: u32, _p3: u32, _p4: u32,
 }
 

@@ -1,5 +1,7 @@
 // Dense weights [KH][KW][Cin][Cout_pad] to the dX kernels' layout [KH][KW][Cout][Cinp]
-// (Cinp = Cin rounded up to 8, zero padded). One invocation per output element.
+// (Cinp = p.cinp >= Cin, zero padded). With p.flip != 0 the taps are reversed (tap k takes
+// tap KH * KW - 1 - k: the kernel rotated by 180 degrees), which makes dX of a stride-1
+// convolution a plain convolution of dY. One invocation per output element.
 // Bindings: 0 wt, 1 wt_t (written), 2 params.
 #include "nn/grad/conv_grad_common.wgsl"
 @group(0) @binding(0) var<storage, read> wt: array<f32>;
@@ -19,7 +21,8 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let k = t / p.cout;
     var v = 0.0;
     if (ci < p.cin) {
-        v = wt[(k * p.cin + ci) * p.cout_pad + co];
+        let ks = select(k, p.kh * p.kw - 1u - k, p.flip != 0u);
+        v = wt[(ks * p.cin + ci) * p.cout_pad + co];
     }
     wt_t[i] = v;
 }

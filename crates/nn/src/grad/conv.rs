@@ -10,7 +10,7 @@
 use dpod_gpu::{Batch, GpuBuffer, GpuContext};
 
 use crate::error::shape_err;
-use crate::recorder::{p16, u};
+use crate::recorder::{p16, u, ConvParams};
 use crate::{Conv2d, ConvKind, ConvSpec, Recorder, Result, Tensor};
 
 /// Most bytes of one chunked partial-sum scratch buffer (lavapipe binds at most 128 MiB).
@@ -32,6 +32,8 @@ const NB: usize = 23;
 const NBY: usize = 24;
 const WLEN: usize = 25;
 const TOTAL: usize = 26;
+const CINP: usize = 19;
+const FLIP: usize = 27;
 
 fn geometry(layer: &Conv2d, x_shape: [usize; 4], oh: usize, ow: usize) -> GradParams {
     let s = &layer.spec;
@@ -108,6 +110,7 @@ impl Conv2d {
             },
         )?;
         layer.spec.kind = spec.kind;
+        layer.weights_change = true;
         debug_assert!(layer.weight_ubo.is_none());
         Ok(layer)
     }
@@ -210,6 +213,11 @@ impl Recorder {
         }
         let mut p = geometry(layer, x_shape, oh, ow);
         let s = &layer.spec;
+        if self.dx_as_texture_conv(b, dy, layer, &dx, &p)?
+            || self.dx_as_texture_dw3(b, dy, layer, &dx)?
+        {
+            return Ok(dx);
+        }
         match layer.kind {
             ConvKind::Gemm | ConvKind::GemmStorage => {
                 let cinp = cin.next_multiple_of(8);
@@ -268,6 +276,201 @@ impl Recorder {
         Ok(dx)
     }
 
+    /// dX of a dense stride-1 convolution as a convolution of `dy` with the rotated, transposed
+    /// kernel, run by the texture GEMM kernel (`nn/conv_gemm_tex.wgsl`): dx[iy, ix, ci] =
+    /// sum over taps and co of dy[iy - ph' + ky dh, ix - pw' + kx dw, co] W[KH-1-ky][KW-1-kx][ci][co]
+    /// with ph' = dh (KH - 1) - pad_top, pw' = dw (KW - 1) - pad_left. Returns false (nothing
+    /// recorded) where it does not apply: another kind or stride, Cout % 8 != 0, padding beyond
+    /// the dilated kernel, or the texture kernel unavailable.
+    fn dx_as_texture_conv(
+        &mut self,
+        b: &mut Batch<'_>,
+        dy: &Tensor,
+        layer: &Conv2d,
+        dx: &Tensor,
+        geom: &GradParams,
+    ) -> Result<bool> {
+        let s = &layer.spec;
+        let (eh, ew) = (
+            s.dilation[0] * (layer.kh - 1),
+            s.dilation[1] * (layer.kw - 1),
+        );
+        let k = layer.kh * layer.kw * layer.cout;
+        let cinp = layer.cin.next_multiple_of(16);
+        let max = self.ctx().limits.max_texture_dimension_2d as usize;
+        let applies = matches!(layer.kind, ConvKind::Gemm | ConvKind::GemmStorage)
+            && s.stride == [1, 1]
+            && s.pad[0] <= eh
+            && s.pad[2] <= ew
+            && k <= max
+            && cinp / 4 <= max
+            && self.texture_input_fits(dy);
+        if !applies {
+            return Ok(false);
+        }
+        let wt_t = self.f32_buffer(&[k * cinp])?;
+        let mut p = *geom;
+        p.v[CINP] = u(cinp);
+        p.v[FLIP] = 1;
+        p.v[TOTAL] = u(wt_t.len());
+        let grid = self.ctx().grid_1d(wt_t.len() as u64, 64);
+        self.dispatch_grad(
+            b,
+            "nn/grad/conv_transpose_weights.wgsl",
+            &[&layer.weight, &wt_t],
+            &p,
+            grid,
+        )?;
+        let wtex = self.texture(u(cinp / 4), u(k));
+        b.copy_to_texture(&wt_t, &wtex, u(cinp / 4), u(k))?;
+        let zero_bias = self.f32_buffer(&[cinp])?;
+        b.clear(&zero_bias);
+        let (n, h, w, cin, cout) = (dx.n, dx.h, dx.w, dx.c, layer.cout);
+        let vals = [
+            n,
+            dy.h,
+            dy.w,
+            cout,
+            h,
+            w,
+            cin,
+            cinp,
+            layer.kh,
+            layer.kw,
+            1,
+            1,
+            eh - s.pad[0],
+            ew - s.pad[2],
+            s.dilation[0],
+            s.dilation[1],
+            1,
+            cout,
+            cin,
+            0,
+            cout,
+            0,
+            cin,
+            0,
+            cin,
+            0,
+            0,
+            n * h * w,
+        ];
+        let cp = ConvParams::new(vals);
+        self.texture_conv_dispatch(b, dy, &wtex, &zero_bias, None, dx, &cp, cinp)?;
+        Ok(true)
+    }
+
+    /// dX of a 3x3 depthwise stride-1 layer as the depthwise convolution of `dy` with the
+    /// rotated kernel (`conv_dw3_s1_tex.wgsl`; padding 2 - pad). Returns false (nothing
+    /// recorded) for other layers, padding over 2, or with textures off.
+    fn dx_as_texture_dw3(
+        &mut self,
+        b: &mut Batch<'_>,
+        dy: &Tensor,
+        layer: &Conv2d,
+        dx: &Tensor,
+    ) -> Result<bool> {
+        let s = &layer.spec;
+        let c = layer.cout;
+        let max = self.ctx().limits.max_texture_dimension_2d as usize;
+        let applies = layer.kind == ConvKind::Depthwise
+            && layer.has_texture_weights()
+            && s.stride == [1, 1]
+            && s.pad[0] <= 2
+            && s.pad[2] <= 2
+            && self.texture_conv_enabled()
+            && dy.w * dy.c / 4 <= max
+            && dy.n * dy.h <= max;
+        if !applies {
+            return Ok(false);
+        }
+        let wtex = self.texture(u(c / 4), 9);
+        let view = wtex.create_view(&Default::default());
+        let flip = self.uniform(&[u(c / 4), 0, 0, 0]);
+        let grid = self.ctx().grid_1d((9 * c / 4) as u64, 64);
+        b.dispatch(
+            "nn/grad/dw3_flip_to_texture.wgsl",
+            "main",
+            &[
+                layer.weight.binding(),
+                dpod_gpu::wgpu::BindingResource::TextureView(&view),
+                flip.binding(),
+            ],
+            grid,
+        )?;
+        let zero_bias = self.f32_buffer(&[c])?;
+        b.clear(&zero_bias);
+        let (n, h, w) = (dx.n, dx.h, dx.w);
+        let vals = [
+            n,
+            dy.h,
+            dy.w,
+            c,
+            h,
+            w,
+            c,
+            c,
+            3,
+            3,
+            1,
+            1,
+            2 - s.pad[0],
+            2 - s.pad[2],
+            1,
+            1,
+            c,
+            1,
+            1,
+            0,
+            c,
+            0,
+            c,
+            0,
+            c,
+            0,
+            0,
+            n * h * w,
+        ];
+        let cp = ConvParams::new(vals);
+        self.dw3_texture_dispatch(b, dy, &wtex, &zero_bias, None, dx, &cp, 1)?;
+        Ok(true)
+    }
+
+    /// Records a texture weight-gradient kernel `shader` (bindings: x texture, dy texture,
+    /// partial sums `[nchunk][wlen]` with `nchunk` and `wlen` from `p`, params) and adds the
+    /// chunks in order into `grad_w`.
+    #[allow(clippy::too_many_arguments)]
+    fn wgrad_texture(
+        &mut self,
+        b: &mut Batch<'_>,
+        shader: &str,
+        x: &Tensor,
+        dy: &Tensor,
+        p: &GradParams,
+        grid: [u32; 3],
+        grad_w: &GpuBuffer<f32>,
+    ) -> Result<()> {
+        let nchunk = p.v[NCHUNK] as usize;
+        let partial = self.f32_buffer(&[nchunk * p.v[WLEN] as usize])?;
+        let xv = self.texture_copy(b, x)?;
+        let dv = self.texture_copy(b, dy)?;
+        let ub = self.uniform(p);
+        b.dispatch(
+            shader,
+            "main",
+            &[
+                dpod_gpu::wgpu::BindingResource::TextureView(&xv),
+                dpod_gpu::wgpu::BindingResource::TextureView(&dv),
+                partial.binding(),
+                ub.binding(),
+            ],
+            grid,
+        )?;
+        self.count_texture_dispatch();
+        self.reduce_chunks(b, &partial, grad_w, nchunk)
+    }
+
     /// Adds dL/dW into `grad_w` (same layout and length as [`Conv2d::weight_buffer`]) and,
     /// when given, dL/db into `grad_b` (length of [`Conv2d::bias_buffer`]).
     pub fn conv2d_backward_params(
@@ -303,6 +506,55 @@ impl Recorder {
         }
         let mut p = geometry(layer, x.shape(), oh, ow);
         let taps = layer.kh * layer.kw;
+        let tex = matches!(layer.kind, ConvKind::Gemm | ConvKind::GemmStorage)
+            && layer.cout.is_multiple_of(16)
+            && self.texture_input_fits(x)
+            && self.texture_input_fits(dy);
+        let max_tex = self.ctx().limits.max_texture_dimension_2d as usize;
+        let dw_tex = layer.kind == ConvKind::Depthwise
+            && layer.has_texture_weights()
+            && self.texture_conv_enabled()
+            && [x, dy]
+                .iter()
+                .all(|t| t.w * t.c / 4 <= max_tex && t.n * t.h <= max_tex);
+        if dw_tex {
+            // 3x3 depthwise texture kernel: one invocation per (chunk, channel quad).
+            let quads = layer.cout / 4;
+            let max_chunks = (PARTIAL_BYTES / 4 / wlen).max(1);
+            let nchunk = TARGET_INVOCATIONS
+                .div_ceil(quads)
+                .clamp(1, rows)
+                .min(max_chunks);
+            p.v[NCHUNK] = u(nchunk);
+            p.v[ROWS] = u(rows);
+            p.v[WLEN] = u(wlen);
+            let g = self.ctx().grid_1d(nchunk as u64, 64);
+            let shader = if layer.spec.stride[0] == 1 {
+                "nn/grad/conv_wgrad_dw3_s1_tex.wgsl"
+            } else {
+                "nn/grad/conv_wgrad_dw3_s2_tex.wgsl"
+            };
+            self.wgrad_texture(b, shader, x, dy, &p, [g[0], g[1], u(quads)], grad_w)?;
+        }
+        if tex {
+            // Texture kernel: invocations are (tap, ci octet) rows, workgroup_id.z = (chunk,
+            // block of 16 output channels).
+            let tiles = taps * layer.cin / 8;
+            let nblk = layer.cout_pad / 16;
+            let max_chunks = (PARTIAL_BYTES / 4 / wlen).max(1);
+            let nchunk = TARGET_INVOCATIONS
+                .div_ceil(tiles.next_multiple_of(64) * nblk)
+                .clamp(1, rows)
+                .min(max_chunks)
+                .min(self.ctx().limits.max_compute_workgroups_per_dimension as usize / nblk);
+            p.v[NCHUNK] = u(nchunk);
+            p.v[ROWS] = u(rows);
+            p.v[TILES] = u(tiles);
+            p.v[WLEN] = u(wlen);
+            let g = self.ctx().grid_1d(tiles as u64, 64);
+            let grid = [g[0], g[1], u(nchunk * nblk)];
+            self.wgrad_texture(b, "nn/grad/conv_wgrad_tex.wgsl", x, dy, &p, grid, grad_w)?;
+        }
         let (shader, tiles) = match layer.kind {
             ConvKind::Gemm | ConvKind::GemmStorage => {
                 let xv = if layer.cin.is_multiple_of(4) {
@@ -335,16 +587,18 @@ impl Recorder {
         p.v[ROWS] = u(rows);
         p.v[TILES] = u(tiles);
         p.v[WLEN] = u(wlen);
-        let partial = self.f32_buffer(&[nchunk * wlen])?;
-        let g = self.ctx().grid_1d((nchunk * tiles) as u64, 64);
-        self.dispatch_grad(
-            b,
-            &shader,
-            &[x.buffer(), dy.buffer(), &partial],
-            &p,
-            [g[0], g[1], u(taps)],
-        )?;
-        self.reduce_chunks(b, &partial, grad_w, nchunk)?;
+        if !tex && !dw_tex {
+            let partial = self.f32_buffer(&[nchunk * wlen])?;
+            let g = self.ctx().grid_1d((nchunk * tiles) as u64, 64);
+            self.dispatch_grad(
+                b,
+                &shader,
+                &[x.buffer(), dy.buffer(), &partial],
+                &p,
+                [g[0], g[1], u(taps)],
+            )?;
+            self.reduce_chunks(b, &partial, grad_w, nchunk)?;
+        }
         if let Some(gb) = grad_b {
             let blen = gb.len();
             // Bias: one invocation per (chunk, channel); aim for enough of them.
