@@ -178,19 +178,17 @@ impl Recorder {
         self.texture_conv = enabled;
     }
 
-    pub(crate) fn texture_conv_enabled(&self) -> bool {
-        self.texture_conv
-    }
-
     /// Whether the texture GEMM kernel is enabled and can read `x` (Cin % 8 == 0, the texture
     /// of `x` within the device's limits).
     pub(crate) fn texture_input_fits(&self, x: &Tensor) -> bool {
+        self.ctx.subgroup_min_size >= 8 && x.c.is_multiple_of(8) && self.texture_copy_fits(x)
+    }
+
+    /// Whether the texture kernels are enabled and `t` (C % 4 == 0) fits the texture of
+    /// [`Recorder::texture_copy`] within the device's limits.
+    pub(crate) fn texture_copy_fits(&self, t: &Tensor) -> bool {
         let max = self.ctx.limits.max_texture_dimension_2d as usize;
-        self.texture_conv
-            && self.ctx.subgroup_min_size >= 8
-            && x.c.is_multiple_of(8)
-            && x.w * x.c / 4 <= max
-            && x.n * x.h <= max
+        self.texture_conv && t.w * t.c / 4 <= max && t.n * t.h <= max
     }
 
     /// Records `nn/conv_gemm_tex.wgsl`: `x` copied into an input texture, weights `wtex`
@@ -570,11 +568,10 @@ impl Recorder {
             ConvKind::Depthwise => {
                 let sp = &layer.spec;
                 let dw3 = sp.is_dw3(layer.kh, layer.kw);
-                let max = self.ctx.limits.max_texture_dimension_2d as usize;
                 let tex = layer
                     .weight_tex
                     .as_ref()
-                    .filter(|_| self.texture_conv && x.w * x.c / 4 <= max && x.n * x.h <= max);
+                    .filter(|_| self.texture_copy_fits(x));
                 if let (true, Some(wtex)) = (dw3, tex) {
                     if layer.weights_change {
                         b.copy_to_texture(&layer.weight, wtex, u(layer.cout / 4), 9)?;

@@ -373,15 +373,12 @@ impl Recorder {
     ) -> Result<bool> {
         let s = &layer.spec;
         let c = layer.cout;
-        let max = self.ctx().limits.max_texture_dimension_2d as usize;
         let applies = layer.kind == ConvKind::Depthwise
             && layer.has_texture_weights()
             && s.stride == [1, 1]
             && s.pad[0] <= 2
             && s.pad[2] <= 2
-            && self.texture_conv_enabled()
-            && dy.w * dy.c / 4 <= max
-            && dy.n * dy.h <= max;
+            && self.texture_copy_fits(dy);
         if !applies {
             return Ok(false);
         }
@@ -510,13 +507,10 @@ impl Recorder {
             && layer.cout.is_multiple_of(16)
             && self.texture_input_fits(x)
             && self.texture_input_fits(dy);
-        let max_tex = self.ctx().limits.max_texture_dimension_2d as usize;
         let dw_tex = layer.kind == ConvKind::Depthwise
             && layer.has_texture_weights()
-            && self.texture_conv_enabled()
-            && [x, dy]
-                .iter()
-                .all(|t| t.w * t.c / 4 <= max_tex && t.n * t.h <= max_tex);
+            && self.texture_copy_fits(x)
+            && self.texture_copy_fits(dy);
         if dw_tex {
             // 3x3 depthwise texture kernel: one invocation per (chunk, channel quad).
             let quads = layer.cout / 4;
