@@ -5,6 +5,7 @@
 //! the solvers or the evaluation shows as lost recall.
 use std::collections::BTreeMap;
 
+use dpod::crop_quality::{crop_quality, GroundTruthModels};
 use dpod::data::{BopDataset, Scene};
 use dpod::eval::{evaluate, Estimate, EvalConfig, EvalModels, GpuDepthRenderer};
 use dpod::geometry::{Camera, NocsFrame, Pose};
@@ -42,6 +43,9 @@ fn perfect_correspondences_give_full_recall_for_both_variants() {
         bins: 256,
     };
     let mut pipeline = Pipeline::new(predictor, Variant::Rgb);
+    pipeline.keep_correspondences = true;
+    let mut truth = GroundTruthModels::load(&ctx, &ds, &infos).unwrap();
+    let mut quality = Vec::new();
     let eval_models = EvalModels::load(&ds, &[1]).unwrap();
     let targets = ds.test_targets().unwrap().unwrap();
     for variant in [Variant::Rgb, Variant::RgbDKabsch] {
@@ -74,6 +78,20 @@ fn perfect_correspondences_give_full_recall_for_both_variants() {
                 camera: Camera::new(k[0], k[4], k[2], k[5]),
             };
             let poses = pipeline.estimate(&image, &detections).unwrap();
+            if variant == Variant::Rgb {
+                let q = crop_quality(
+                    &mut truth,
+                    &image.camera,
+                    gt,
+                    &pipeline.last_correspondences,
+                )
+                .unwrap();
+                assert_eq!(q.len(), detections.len());
+                quality.extend(
+                    q.into_iter()
+                        .map(|q| q.expect("every crop has its instance")),
+                );
+            }
             assert_eq!(
                 poses.len(),
                 detections.len(),
@@ -120,5 +138,24 @@ fn perfect_correspondences_give_full_recall_for_both_variants() {
         );
         assert!(report.ar >= 0.95, "{variant:?}: AR {}", report.ar);
     }
+    // The crop figures of perfect predictions: exact coordinates wherever the prediction and the
+    // ground truth overlap (256 bins of a 136 mm object: under 0.3 mm of quantisation), masks
+    // that differ only where another instance occludes the crop's, and a centre baseline far off.
+    let n = quality.len() as f64;
+    let mean_iou = quality.iter().map(|q| q.mask_iou).sum::<f64>() / n;
+    let mean_box = quality.iter().map(|q| q.box_iou).sum::<f64>() / n;
+    eprintln!("perfect predictions: mean mask IoU {mean_iou:.3} (the box as a mask {mean_box:.3})");
+    for q in &quality {
+        let (e, c) = (q.corr_err_mm.unwrap(), q.centre_err_mm.unwrap());
+        assert!(
+            e < 0.5,
+            "correspondence error {e} mm of a perfect prediction"
+        );
+        assert!(c > 20.0, "the centre baseline's error {c} mm");
+    }
+    assert!(
+        mean_iou > 0.9 && mean_iou > mean_box,
+        "mean mask IoU {mean_iou}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

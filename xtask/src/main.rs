@@ -11,6 +11,10 @@
 //!   copying the model, logs, curves and validation metrics into `assets/demo/cenet/`, then the
 //!   demo detector (`assets/demo/detector/train.json`) into `assets/demo/detector/`. Extra
 //!   arguments go to every `dpod train` run (e.g. `--resume` after an interruption).
+//! - `train-lmo`: retrains the eight LM-O CENets (`assets/lmo/cenet/obj_*/train.json`, synthetic
+//!   data only) one after the other in `target/train-lmo/`, writing each model (as bf16), log,
+//!   curves and validation metrics into its `assets/lmo/cenet/obj_*` folder. Extra arguments go
+//!   to every `dpod train` run.
 use std::path::Path;
 use std::process::{Command, ExitCode};
 
@@ -152,6 +156,45 @@ fn train_demo(extra: &[String]) -> Result<(), String> {
     Ok(())
 }
 
+/// The LM-O objects with a shipped CENet (`assets/lmo/cenet/obj_NNNNNN`).
+const LMO_OBJECTS: &[u32] = &[1, 5, 6, 8, 9, 10, 11, 12];
+
+/// `cargo run --release --package dpod -- ARGS`.
+fn dpod_release(args: &[&str]) -> Command {
+    let mut c = cargo();
+    c.args(["run", "--release", "--package", "dpod", "--"])
+        .args(args);
+    c
+}
+
+/// Retrains the LM-O CENets (see the module docs).
+fn train_lmo(extra: &[String]) -> Result<(), String> {
+    for id in LMO_OBJECTS {
+        let dir = Path::new("assets/lmo/cenet").join(format!("obj_{id:06}"));
+        let out = Path::new("target/train-lmo").join(format!("obj_{id:06}"));
+        let mut train = dpod_release(&["train", "--config"]);
+        train.arg(dir.join("train.json")).arg("--out").arg(&out);
+        run(train.args(extra))?;
+        // Shipped as bf16 (half the file; `dpod convert-weights`).
+        let mut convert = dpod_release(&["convert-weights", "--storage", "bf16", "--input"]);
+        convert
+            .arg(out.join("model.safetensors"))
+            .arg("--out")
+            .arg(dir.join("model.safetensors"));
+        run(&mut convert)?;
+        for f in ["log.csv", "curves.png", "validation.json"] {
+            let (src, dst) = (out.join(f), dir.join(f));
+            std::fs::copy(&src, &dst)
+                .map_err(|e| format!("copying {} to {}: {e}", src.display(), dst.display()))?;
+        }
+        eprintln!(
+            "xtask: the CENet of LM-O object {id} is in {}",
+            dir.display()
+        );
+    }
+    Ok(())
+}
+
 fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let result = match args.first().map(String::as_str) {
@@ -170,9 +213,11 @@ fn main() -> ExitCode {
                 .args(&args[1..]))
         }),
         Some("train-demo") => setup().and_then(|_| train_demo(&args[1..])),
+        Some("train-lmo") => setup().and_then(|_| train_lmo(&args[1..])),
         _ => Err(
             "usage: cargo xtask setup | test [cargo test args] | bench [cargo bench args] \
-                  | demo [dpod demo args] | train-demo [dpod train args]"
+                  | demo [dpod demo args] | train-demo [dpod train args] \
+                  | train-lmo [dpod train args]"
                 .into(),
         ),
     };

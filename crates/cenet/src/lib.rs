@@ -46,7 +46,7 @@ mod weights;
 pub use config::{CenetConfig, EncoderKind, NormKind, CONFIG_METADATA_KEY};
 pub use net::{Cenet, CenetLogits, CenetOutput, Feature};
 pub use train_net::{AdamMoments, StepLoss, TrainTargets, TrainableCenet};
-pub use weights::{fnv1a64, splitmix_uniform, CenetWeights, InitMode};
+pub use weights::{fnv1a64, from_bf16, splitmix_uniform, to_bf16, CenetWeights, InitMode, Storage};
 
 pub use crop::{crop_rgb, CropBox, CropTransform, IMAGENET_MEAN, IMAGENET_STD};
 pub use decode::{decode_correspondences, refine_bin, CropPrediction, DecodeOptions};

@@ -20,6 +20,29 @@ pub enum InitMode {
     Random,
 }
 
+/// How [`CenetWeights::save_as`] stores the tensors. Loading accepts both and computes in f32.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Storage {
+    F32,
+    /// bfloat16 (round to nearest even): half the file, f32's range, a relative error of at
+    /// most 2⁻⁹ per value; for shipping trained models.
+    Bf16,
+}
+
+/// `v` rounded to the nearest bfloat16 (ties to even; NaN stays NaN).
+pub fn to_bf16(v: f32) -> u16 {
+    let b = v.to_bits();
+    if v.is_nan() {
+        return ((b >> 16) | 0x0040) as u16;
+    }
+    ((b + 0x7FFF + ((b >> 16) & 1)) >> 16) as u16
+}
+
+/// The f32 value of a bfloat16.
+pub fn from_bf16(h: u16) -> f32 {
+    f32::from_bits((h as u32) << 16)
+}
+
 /// FNV-1a 64 of a string's UTF-8 bytes.
 pub fn fnv1a64(s: &str) -> u64 {
     let mut h: u64 = 0xCBF2_9CE4_8422_2325;
@@ -105,19 +128,31 @@ impl CenetWeights {
     /// Writes a safetensors file with the config JSON in `__metadata__`
     /// ([`CONFIG_METADATA_KEY`]), atomically.
     pub fn save(&self, path: impl AsRef<Path>) -> Result<(), NetError> {
+        self.save_as(path, Storage::F32)
+    }
+
+    /// [`CenetWeights::save`] with the tensors stored as `storage`.
+    pub fn save_as(&self, path: impl AsRef<Path>, storage: Storage) -> Result<(), NetError> {
         let path = path.as_ref();
         let io = |e: String| NetError::Weights(format!("{}: {e}", path.display()));
         let bytes: Vec<(String, Vec<usize>, Vec<u8>)> = self
             .tensors
             .iter()
             .map(|(n, (s, d))| {
-                let b = d.iter().flat_map(|v| v.to_le_bytes()).collect();
+                let b = match storage {
+                    Storage::F32 => d.iter().flat_map(|v| v.to_le_bytes()).collect(),
+                    Storage::Bf16 => d.iter().flat_map(|&v| to_bf16(v).to_le_bytes()).collect(),
+                };
                 (n.clone(), s.clone(), b)
             })
             .collect();
+        let dtype = match storage {
+            Storage::F32 => Dtype::F32,
+            Storage::Bf16 => Dtype::BF16,
+        };
         let mut views = Vec::new();
         for (n, s, b) in &bytes {
-            let v = TensorView::new(Dtype::F32, s.clone(), b).map_err(|e| io(e.to_string()))?;
+            let v = TensorView::new(dtype, s.clone(), b).map_err(|e| io(e.to_string()))?;
             views.push((n.clone(), v));
         }
         let meta = HashMap::from([(CONFIG_METADATA_KEY.to_string(), self.config.to_json())]);
@@ -240,20 +275,24 @@ fn read_file(path: &Path) -> Result<(HashMap<String, String>, Tensors), NetError
     let st = SafeTensors::deserialize(&bytes).map_err(|e| io(e.to_string()))?;
     let mut tensors = BTreeMap::new();
     for (name, view) in st.tensors() {
-        if view.dtype() != Dtype::F32 {
-            if name.ends_with("num_batches_tracked") {
-                continue;
+        let data = match view.dtype() {
+            Dtype::F32 => view
+                .data()
+                .chunks_exact(4)
+                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                .collect(),
+            Dtype::BF16 => view
+                .data()
+                .chunks_exact(2)
+                .map(|b| from_bf16(u16::from_le_bytes([b[0], b[1]])))
+                .collect(),
+            _ if name.ends_with("num_batches_tracked") => continue,
+            d => {
+                return Err(io(format!(
+                    "tensor {name:?} has dtype {d:?}, expected F32 or BF16"
+                )))
             }
-            return Err(io(format!(
-                "tensor {name:?} has dtype {:?}, expected F32",
-                view.dtype()
-            )));
-        }
-        let data = view
-            .data()
-            .chunks_exact(4)
-            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-            .collect();
+        };
         tensors.insert(name, (view.shape().to_vec(), data));
     }
     Ok((meta.metadata().clone().unwrap_or_default(), tensors))

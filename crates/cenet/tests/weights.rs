@@ -4,8 +4,8 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use dpod_cenet::{
-    Cenet, CenetConfig, CenetWeights, EncoderKind, InitMode, NetError, NormKind,
-    CONFIG_METADATA_KEY,
+    from_bf16, to_bf16, Cenet, CenetConfig, CenetWeights, EncoderKind, InitMode, NetError,
+    NormKind, Storage, CONFIG_METADATA_KEY,
 };
 use dpod_gpu::GpuContext;
 
@@ -246,4 +246,50 @@ fn forward_in_chunks_equals_one_submission() {
             "axis {d}: {same}"
         );
     }
+}
+
+#[test]
+fn bf16_rounds_to_nearest_even_and_keeps_nan() {
+    assert_eq!(to_bf16(1.0), 0x3F80);
+    assert_eq!(from_bf16(0x3F80), 1.0);
+    // 1 + 2⁻⁸ lies halfway between 1 and 1 + 2⁻⁷: to the even neighbour, 1.
+    assert_eq!(to_bf16(1.0 + 2f32.powi(-8)), 0x3F80);
+    // 1 + 3·2⁻⁸ lies halfway between 1 + 2⁻⁷ (odd) and 1 + 2⁻⁶ (even).
+    assert_eq!(to_bf16(1.0 + 3.0 * 2f32.powi(-8)), 0x3F82);
+    // Just above halfway rounds up.
+    assert_eq!(to_bf16(1.0 + 2f32.powi(-8) + 2f32.powi(-20)), 0x3F81);
+    assert_eq!(to_bf16(-2.5), 0xC020);
+    assert!(from_bf16(to_bf16(f32::NAN)).is_nan());
+    assert_eq!(from_bf16(to_bf16(f32::INFINITY)), f32::INFINITY);
+}
+
+#[test]
+fn bf16_files_load_within_half_a_unit_of_the_f32_weights() {
+    let cfg = CenetConfig::small(EncoderKind::MobilenetV2, 0.5, 64, 16);
+    let w = CenetWeights::init(&cfg, 5, InitMode::Random).unwrap();
+    let (p32, p16) = (tmp("f32.safetensors"), tmp("bf16.safetensors"));
+    w.save(&p32).unwrap();
+    w.save_as(&p16, Storage::Bf16).unwrap();
+    let (n32, n16) = (
+        std::fs::metadata(&p32).unwrap().len(),
+        std::fs::metadata(&p16).unwrap().len(),
+    );
+    assert!(n16 * 10 < n32 * 6, "bf16 file {n16} bytes, f32 {n32}");
+    let back = CenetWeights::load(&p16).unwrap();
+    assert_eq!(back.config, cfg);
+    assert_eq!(back.tensors.len(), w.tensors.len());
+    for (name, (shape, data)) in &w.tensors {
+        let (s, d) = back.get(name).unwrap();
+        assert_eq!(s, shape.as_slice(), "{name}");
+        for (a, b) in data.iter().zip(d) {
+            // Half a unit in the last of bf16's 8 significand bits.
+            assert!(
+                (a - b).abs() <= a.abs() * 2f32.powi(-8) + f32::MIN_POSITIVE,
+                "{name}: {a} stored as {b}"
+            );
+        }
+    }
+    // Converting back to f32 storage gives the bf16 values exactly.
+    back.save(&p32).unwrap();
+    assert_eq!(CenetWeights::load(&p32).unwrap().tensors, back.tensors);
 }

@@ -57,6 +57,11 @@ pub struct EstimateArgs {
     /// Multi-view camera poses: `scene` (cam_R_w2c / cam_t_w2c) or `gt:OBJ`.
     #[arg(long, default_value = "scene")]
     camera_poses: String,
+    /// Write the paper's correspondence error of each crop with ground truth here (CSV
+    /// `scene_id,im_id,obj_id,corr_err_mm`, the input of `dpod eval --correspondences`) and
+    /// print CENet's mean mask IoU against the ground truth rendered through the crops.
+    #[arg(long)]
+    correspondence_errors: Option<PathBuf>,
 }
 
 pub fn run(args: &EstimateArgs) -> Result<()> {
@@ -123,6 +128,21 @@ pub fn run(args: &EstimateArgs) -> Result<()> {
         let store = dpod::render::MeshStore::new(&ctx, &refs)?;
         vis_render = Some((dpod::render::Renderer::new(ctx.clone()), store, ids));
     }
+    let mut truth = match &args.correspondence_errors {
+        Some(_) => {
+            pipeline.keep_correspondences = true;
+            let infos: std::collections::BTreeMap<u32, _> = nets
+                .networks
+                .keys()
+                .filter_map(|id| infos.get(id).map(|i| (*id, i.clone())))
+                .collect();
+            Some(dpod::crop_quality::GroundTruthModels::load(
+                &ctx, &ds, &infos,
+            )?)
+        }
+        None => None,
+    };
+    let mut quality = Vec::new();
     let mut times = StageTimes::default();
     let mut all = Vec::new();
     for sid in scenes {
@@ -141,6 +161,18 @@ pub fn run(args: &EstimateArgs) -> Result<()> {
                     res.im_id,
                     res.poses.len()
                 );
+                if let Some(truth) = &mut truth {
+                    let gts = scene
+                        .gt
+                        .get(&res.im_id)
+                        .map(Vec::as_slice)
+                        .unwrap_or_default();
+                    let q = dpod::crop_quality::crop_quality(truth, &image.camera, gts, &res.crops)
+                        .with_context(|| {
+                            format!("scene {sid} image {}: crop figures", res.im_id)
+                        })?;
+                    quality.extend(q.into_iter().flatten().map(|q| (sid, res.im_id, q)));
+                }
                 let Some(dir) = &args.vis else { return Ok(()) };
                 let mut img = dpod::overlay::to_image(image.width, image.height, image.rgb)
                     .context("image buffer")?;
@@ -236,6 +268,9 @@ pub fn run(args: &EstimateArgs) -> Result<()> {
         "timings_s": times,
         "variant": args.variant,
     });
+    if let Some(path) = &args.correspondence_errors {
+        write_correspondence_errors(path, &quality)?;
+    }
     let jpath = args.out.with_extension("json");
     dpod::data::write_atomic(&jpath, serde_json::to_string_pretty(&json)?.as_bytes())?;
     let per = |t: f64| 1e3 * t / times.images.max(1) as f64;
@@ -250,6 +285,42 @@ pub fn run(args: &EstimateArgs) -> Result<()> {
         per(times.refine),
         args.out.display(),
         jpath.display()
+    );
+    Ok(())
+}
+
+/// The `--correspondence-errors` CSV, and a summary of the crop figures on stderr.
+fn write_correspondence_errors(
+    path: &std::path::Path,
+    quality: &[(u32, u32, dpod::crop_quality::CropQuality)],
+) -> Result<()> {
+    let mut csv = String::from("scene_id,im_id,obj_id,corr_err_mm\n");
+    let mut errors = Vec::new();
+    let mut centre = Vec::new();
+    for (sid, im, q) in quality {
+        if let (Some(e), Some(c)) = (q.corr_err_mm, q.centre_err_mm) {
+            csv.push_str(&format!("{sid},{im},{},{e}\n", q.obj_id));
+            errors.push(e);
+            centre.push(c);
+        }
+    }
+    dpod::data::write_atomic(path, csv.as_bytes())?;
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+    };
+    let n = quality.len().max(1) as f64;
+    eprintln!(
+        "{} crops with ground truth: mean mask IoU {:.3} (the detection box as a mask {:.3}), \
+         median correspondence error {:.1} mm over {} crops (the model centre as every \
+         prediction {:.1} mm) -> {}",
+        quality.len(),
+        quality.iter().map(|q| q.2.mask_iou).sum::<f64>() / n,
+        quality.iter().map(|q| q.2.box_iou).sum::<f64>() / n,
+        median(&mut errors),
+        errors.len(),
+        median(&mut centre),
+        path.display()
     );
     Ok(())
 }

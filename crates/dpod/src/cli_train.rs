@@ -132,3 +132,48 @@ fn run_detect(args: &TrainArgs) -> Result<()> {
     println!("detector: {}", s.model.display());
     Ok(())
 }
+
+/// How `dpod convert-weights` stores the tensors.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum StorageArg {
+    F32,
+    /// bfloat16: half the file (how the LM-O CENets are shipped).
+    Bf16,
+}
+
+#[derive(Args)]
+#[command(
+    after_help = "Example:\n  dpod convert-weights --input runs/obj_000001/model.safetensors \
+    --out assets/lmo/cenet/obj_000001/model.safetensors --storage bf16"
+)]
+pub struct ConvertArgs {
+    /// A CENet `model.safetensors` (f32 or bf16).
+    #[arg(long)]
+    input: PathBuf,
+    /// Output file (written atomically; may be the input).
+    #[arg(long)]
+    out: PathBuf,
+    #[arg(long, value_enum, default_value = "bf16")]
+    storage: StorageArg,
+}
+
+/// `dpod convert-weights`: rewrites a CENet's weights in another storage type; the network
+/// still computes in f32.
+pub fn run_convert(args: &ConvertArgs) -> Result<()> {
+    let w = dpod_cenet::CenetWeights::load(&args.input)?;
+    let storage = match args.storage {
+        StorageArg::F32 => dpod_cenet::Storage::F32,
+        StorageArg::Bf16 => dpod_cenet::Storage::Bf16,
+    };
+    w.save_as(&args.out, storage)
+        .with_context(|| format!("writing {}", args.out.display()))?;
+    let bytes = std::fs::metadata(&args.out).map(|m| m.len()).unwrap_or(0);
+    println!(
+        "{} -> {} ({:?}, {:.1} MB)",
+        args.input.display(),
+        args.out.display(),
+        args.storage,
+        bytes as f64 / 1e6
+    );
+    Ok(())
+}

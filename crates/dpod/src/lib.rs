@@ -1,5 +1,6 @@
 //! dpod: DPODv2 6-DoF object pose estimation on wgpu. This crate is the facade over the stage
 //! crates and holds the `dpod` command line's building blocks.
+pub mod crop_quality;
 pub mod demo;
 pub mod detections;
 pub mod estimate;

@@ -52,6 +52,8 @@ enum Command {
     Train(cli_train::TrainArgs),
     /// Evaluate BOP results (BOP19 protocol: VSD, MSSD, MSPD, AR) and ADD(-S) recall.
     Eval(cli_eval::EvalArgs),
+    /// Rewrite a CENet's weights as bf16 (half the file) or f32.
+    ConvertWeights(cli_train::ConvertArgs),
 }
 
 fn info() -> anyhow::Result<()> {
@@ -87,6 +89,7 @@ fn main() {
         Command::Synth(args) => cli_synth::run(args),
         Command::DemoObject(args) => cli_synth::run_demo_object(args),
         Command::SynthCrops(args) => cli_synth::run_synth_crops(args),
+        Command::ConvertWeights(args) => cli_train::run_convert(args),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");

@@ -74,6 +74,8 @@ struct PnpEstimator {
     u: Vec<f64>,
     v: Vec<f64>,
     pw: Vec<DVec3>,
+    /// Corners of the bounding box of `pw`.
+    corners: [DVec3; 8],
     px: Vec<DVec2>,
     norm: Vec<DVec2>,
     sample: usize,
@@ -82,6 +84,14 @@ struct PnpEstimator {
 }
 
 impl PnpEstimator {
+    /// Whether `p` puts every 3D point in front of the camera (checked on the corners of their
+    /// bounding box, which contains them). A pose with the object partly or wholly behind the
+    /// camera can still project a few points (those that land just in front) onto their
+    /// pixels when the correspondences are poor; no real object is seen that way.
+    fn in_front(&self, p: &Pose) -> bool {
+        self.corners.iter().all(|&c| p.transform_point(c).z > 0.0)
+    }
+
     /// Rows of `P = K [R | t]`.
     fn projection(&self, p: &Pose) -> [[f64; 4]; 3] {
         let c = &self.cam;
@@ -110,10 +120,11 @@ impl Estimator for PnpEstimator {
     fn estimate(&self, s: &[usize]) -> Vec<Pose> {
         let pw: Vec<DVec3> = s.iter().map(|&i| self.pw[i]).collect();
         let uv: Vec<DVec2> = s.iter().map(|&i| self.norm[i]).collect();
-        match self.solver {
+        let poses: Vec<Pose> = match self.solver {
             MinimalSolver::Epnp(_) => epnp_normalized(&uv, &pw).into_iter().collect(),
             MinimalSolver::P3p => p3p_disambiguated(&uv, &pw).into_iter().collect(),
-        }
+        };
+        poses.into_iter().filter(|p| self.in_front(p)).collect()
     }
     fn score(&self, p: &Pose, th2: f64) -> Score {
         let [a, b, c] = self.projection(p);
@@ -204,8 +215,21 @@ impl Estimator for PnpEstimator {
             p,
             self.lm_iterations,
         );
-        q.is_finite().then_some(q)
+        (q.is_finite() && self.in_front(&q)).then_some(q)
     }
+}
+
+/// The 8 corners of the axis-aligned bounding box of `points` (not empty).
+fn box_corners(points: &[DVec3]) -> [DVec3; 8] {
+    let lo = points.iter().copied().fold(DVec3::INFINITY, DVec3::min);
+    let hi = points.iter().copied().fold(DVec3::NEG_INFINITY, DVec3::max);
+    std::array::from_fn(|k| {
+        DVec3::new(
+            if k & 1 == 0 { lo.x } else { hi.x },
+            if k & 2 == 0 { lo.y } else { hi.y },
+            if k & 4 == 0 { lo.z } else { hi.z },
+        )
+    })
 }
 
 /// Robust pose from 2D–3D correspondences (pixels, model mm). Deterministic for a given
@@ -251,6 +275,7 @@ pub fn pnp_ransac(
         z: points_3d.iter().map(|p| p.z).collect(),
         u: points_2d.iter().map(|p| p.x).collect(),
         v: points_2d.iter().map(|p| p.y).collect(),
+        corners: box_corners(points_3d),
         pw: points_3d.to_vec(),
         px: points_2d.to_vec(),
         norm: points_2d.iter().map(|p| camera.normalize(*p)).collect(),

@@ -1,0 +1,195 @@
+//! How CENet's predictions in an image compare with its ground truth, independently of the pose
+//! solver: per crop, every annotated instance of the image is rendered through the crop's
+//! intrinsics (so that they occlude each other), which gives the visible mask of the detected
+//! instance and the true model coordinates of its pixels. Measured per crop: the mask IoU and
+//! the paper's correspondence error (DPODv2 ablations, "Corr. Err.": the symmetry-aware median
+//! distance between predicted and true model coordinates), each next to a trivial baseline the
+//! network has to beat — the detection box as the mask, the model's bounding-box centre as the
+//! prediction of every pixel.
+use std::collections::BTreeMap;
+
+use anyhow::{Context, Result};
+use dpod_data::GtPose;
+use dpod_geometry::{Camera, DVec2, DVec3, Pose, SymTransform, Symmetries};
+use dpod_mesh::ModelInfo;
+use dpod_render::{Intrinsics, MeshStore, NocsFrame, RenderInstance, Renderer, View};
+
+use crate::pipeline::CropCorrespondences;
+
+/// One crop's figures.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CropQuality {
+    pub obj_id: u32,
+    /// IoU of the predicted mask (the crop pixels with a correspondence) and the rendered
+    /// visible mask.
+    pub mask_iou: f64,
+    /// IoU of the detection box, taken as a mask, and the rendered visible mask.
+    pub box_iou: f64,
+    /// Median error (mm) of the predicted model coordinates over the pixels in both masks;
+    /// `None` where they do not overlap.
+    pub corr_err_mm: Option<f64>,
+    /// The same error for the model's bounding-box centre predicted at those pixels.
+    pub centre_err_mm: Option<f64>,
+}
+
+/// The ground truth of a set of objects on the GPU, for [`crop_quality`].
+pub struct GroundTruthModels {
+    pub renderer: Renderer,
+    pub store: MeshStore,
+    /// Object id → (mesh index in `store`, NOCS frame, BOP symmetry transformations).
+    pub objects: BTreeMap<u32, (usize, dpod_geometry::NocsFrame, Vec<SymTransform>)>,
+}
+
+impl GroundTruthModels {
+    /// `models/obj_{id}.ply` of `ds` for each id of `infos` (NOCS frames and symmetries from
+    /// `models_info.json`).
+    pub fn load(
+        ctx: &std::sync::Arc<dpod_gpu::GpuContext>,
+        ds: &dpod_data::BopDataset,
+        infos: &BTreeMap<u32, ModelInfo>,
+    ) -> Result<Self> {
+        let mut meshes = Vec::new();
+        let mut objects = BTreeMap::new();
+        for (&id, info) in infos {
+            let path = ds.model_path(id);
+            meshes.push(dpod_mesh::load_mesh(&path).with_context(|| format!("object {id}"))?);
+            let cont: Vec<([f64; 3], [f64; 3])> = info
+                .symmetries_continuous
+                .iter()
+                .map(|c| (c.axis, c.offset))
+                .collect();
+            let sym = Symmetries::from_bop(&info.symmetries_discrete, &cont)
+                .with_context(|| format!("symmetries of object {id}"))?;
+            let frame = dpod_geometry::NocsFrame::new(
+                info.min.into(),
+                info.size.map(|s| s.max(1e-9)).into(),
+            )?;
+            objects.insert(id, (meshes.len() - 1, frame, sym.bop_transformations()));
+        }
+        let refs: Vec<&dpod_mesh::Mesh> = meshes.iter().collect();
+        let store = MeshStore::new(ctx, &refs)
+            .with_context(|| format!("uploading the models of {}", ds.root().display()))?;
+        Ok(Self {
+            renderer: Renderer::new(ctx.clone()),
+            store,
+            objects,
+        })
+    }
+}
+
+/// Per crop: the figures against the instance of its object in `gts` with the most visible
+/// pixels inside the detection box, or `None` where the image has no visible instance of the
+/// object in the crop.
+pub fn crop_quality(
+    models: &mut GroundTruthModels,
+    camera: &Camera,
+    gts: &[GtPose],
+    crops: &[CropCorrespondences],
+) -> Result<Vec<Option<CropQuality>>> {
+    let mut views = Vec::new();
+    let mut slots = Vec::new();
+    for (k, c) in crops.iter().enumerate() {
+        let (fx, fy, cx, cy) = c
+            .crop
+            .crop_intrinsics(camera.fx, camera.fy, camera.cx, camera.cy);
+        let s = c.crop.size as u32;
+        let mut v = View::new(Intrinsics { fx, fy, cx, cy }, s, s);
+        let mut candidates = Vec::new();
+        for g in gts {
+            let Some((mesh, frame, _)) = models.objects.get(&g.obj_id) else {
+                continue;
+            };
+            if g.obj_id == c.detection.obj_id {
+                candidates.push(v.instances.len() as u32);
+            }
+            let pose = Pose::from_row_major(&g.cam_r_m2c, &g.cam_t_m2c);
+            v.instances.push(RenderInstance {
+                mesh: *mesh,
+                rotation: pose.r_row_major(),
+                translation: pose.t.to_array(),
+                nocs: Some(NocsFrame {
+                    min: frame.min.to_array(),
+                    size: frame.size.to_array(),
+                }),
+            });
+        }
+        if candidates.is_empty() {
+            continue;
+        }
+        views.push(v);
+        slots.push((k, candidates));
+    }
+    let mut out = vec![None; crops.len()];
+    if views.is_empty() {
+        return Ok(out);
+    }
+    let rendered = models
+        .renderer
+        .render(&models.store, &views, &Default::default())?;
+    for (r, (k, candidates)) in rendered.iter().zip(&slots) {
+        let c = &crops[*k];
+        let (_, frame, syms) = &models.objects[&c.detection.obj_id];
+        let s = c.crop.size;
+        let b = c.detection.bbox;
+        let in_box: Vec<bool> = (0..s * s)
+            .map(|i| {
+                let q = c.crop.to_image(DVec2::new((i % s) as f64, (i / s) as f64));
+                q.x >= b[0] && q.x < b[0] + b[2] && q.y >= b[1] && q.y < b[1] + b[3]
+            })
+            .collect();
+        // The instance of the object with the most visible pixels in the box.
+        let slot = *candidates
+            .iter()
+            .max_by_key(|&&k| {
+                r.instance
+                    .iter()
+                    .zip(&in_box)
+                    .filter(|&(&i, &inside)| i == k && inside)
+                    .count()
+            })
+            .expect("at least one candidate");
+        let mut pred: Vec<Option<DVec3>> = vec![None; s * s];
+        for corr in &c.correspondences {
+            let p = c.crop.to_crop(corr.pixel);
+            let (x, y) = (p.x.round(), p.y.round());
+            if x >= 0.0 && y >= 0.0 && (x as usize) < s && (y as usize) < s {
+                pred[y as usize * s + x as usize] = Some(corr.model);
+            }
+        }
+        let (mut inter, mut union, mut box_inter, mut box_union, mut gt_count) = (0, 0, 0, 0, 0);
+        let (mut p3, mut g3) = (Vec::new(), Vec::new());
+        for (i, (&inst, n)) in r.instance.iter().zip(&r.nocs).enumerate() {
+            let gt = inst == slot;
+            gt_count += gt as usize;
+            box_inter += (gt && in_box[i]) as usize;
+            box_union += (gt || in_box[i]) as usize;
+            inter += (gt && pred[i].is_some()) as usize;
+            union += (gt || pred[i].is_some()) as usize;
+            if let (true, Some(p)) = (gt, pred[i]) {
+                p3.push(p);
+                g3.push(frame.min + DVec3::from_array(n.map(f64::from)) * frame.size);
+            }
+        }
+        if gt_count == 0 {
+            continue;
+        }
+        let iou = |i: usize, u: usize| if u > 0 { i as f64 / u as f64 } else { 0.0 };
+        let (corr_err_mm, centre_err_mm) = if p3.is_empty() {
+            (None, None)
+        } else {
+            let centre = vec![frame.min + 0.5 * frame.size; p3.len()];
+            (
+                Some(dpod_geometry::correspondence_error(&p3, &g3, syms)?),
+                Some(dpod_geometry::correspondence_error(&centre, &g3, syms)?),
+            )
+        };
+        out[*k] = Some(CropQuality {
+            obj_id: c.detection.obj_id,
+            mask_iou: iou(inter, union),
+            box_iou: iou(box_inter, box_union),
+            corr_err_mm,
+            centre_err_mm,
+        });
+    }
+    Ok(out)
+}

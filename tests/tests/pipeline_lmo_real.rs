@@ -1,0 +1,188 @@
+//! The shipped LM-O CENets (`assets/lmo/cenet`, trained on synthetic crops only) on the 50 real
+//! LM-O test images of `../shared/data/lmo`, variant RGB (PnP-RANSAC), evaluated with the BOP19
+//! protocol: AR_MSSD, AR_MSPD and ADD(-S) recall with ground-truth boxes (`bbox_visib`) and with
+//! the built-in LM-O detector's boxes (the paper's "GT" and "YOLO" rows), and per crop the mask
+//! IoU and correspondence error against the ground truth rendered through the crop
+//! (`dpod::crop_quality`). The floors sit below what the shipped models measured (see
+//! `assets/lmo/cenet/README.md`); VSD is left out (LM-O here has one depth frame, see
+//! `dpod eval`).
+use std::path::PathBuf;
+
+use dpod::crop_quality::{crop_quality, CropQuality, GroundTruthModels};
+use dpod::estimate::{estimate_scene, DetectionSource, NetworksConfig, StageTimes};
+use dpod::pipeline::{Pipeline, Variant};
+use dpod_data::{BopDataset, Scene};
+use dpod_eval::{EvalConfig, EvalModels};
+use dpod_tests::{data_dir, gpu};
+
+/// Measured with ground-truth boxes (383 crops, 365 targets): AR_MSSD 0.000, AR_MSPD 0.013,
+/// ADD(-S) 0.000; mean mask IoU 0.687 against 0.592 for the box as the mask; median
+/// correspondence error 75.3 mm (the model centre as every prediction: 49.7 mm).
+const GT_AR_MSPD_FLOOR: f64 = 0.006;
+/// With the built-in detector's boxes (206 detections, 68 on an instance of their object):
+/// AR_MSPD 0.003, mean mask IoU 0.734 against 0.495 for the box.
+const BUILTIN_AR_MSPD_FLOOR: f64 = 0.001;
+/// How far CENet's real-image masks must beat the box taken as the mask (mean IoU).
+const MASK_OVER_BOX: f64 = 0.05;
+
+/// Runs the RGB pipeline on every LM-O test image with ground-truth (`builtin = false`) or
+/// built-in detector boxes and evaluates the poses (no VSD).
+fn estimate_and_evaluate(builtin: bool) -> Option<(dpod_eval::EvalReport, CropFigures)> {
+    let data = data_dir()?;
+    let lmo = data.join("lmo");
+    let root = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/.."));
+    let ctx = gpu();
+    let ds = BopDataset::open(&lmo).unwrap();
+    let infos = dpod_mesh::load_models_info(&ds.models_info_path()).unwrap();
+    let nets = NetworksConfig::load(&root.join("assets/lmo/cenet/networks.json")).unwrap();
+    assert_eq!(nets.networks.len(), 8, "a CENet per LM-O object");
+    let predictor = nets.predictor(&ctx, &infos).unwrap();
+    let mut pipeline = Pipeline::new(predictor, Variant::Rgb);
+    pipeline.crop_size = pipeline.predictor.crop_size().unwrap();
+    pipeline.keep_correspondences = true;
+    let mut truth = GroundTruthModels::load(&ctx, &ds, &infos).unwrap();
+    let mut quality: Vec<CropQuality> = Vec::new();
+    let mut source = if builtin {
+        DetectionSource::Builtin(Box::new(nets.builtin_detector(&ctx).unwrap()))
+    } else {
+        DetectionSource::GroundTruth
+    };
+    let mut times = StageTimes::default();
+    let mut all = Vec::new();
+    for sid in ds.scene_ids("test").unwrap() {
+        let scene = Scene::open(&ds, "test", sid).unwrap();
+        let est = estimate_scene(
+            &mut pipeline,
+            &ds,
+            &scene,
+            sid,
+            &mut source,
+            None,
+            &mut times,
+            |res, image| {
+                let gts = scene
+                    .gt
+                    .get(&res.im_id)
+                    .map(Vec::as_slice)
+                    .unwrap_or_default();
+                let q = crop_quality(&mut truth, &image.camera, gts, &res.crops)?;
+                quality.extend(q.into_iter().flatten());
+                Ok(())
+            },
+        )
+        .unwrap();
+        all.extend(est);
+    }
+    assert_eq!(times.images, 50, "the 50 LM-O test images");
+    // Poor correspondences once made PnP-RANSAC return poses with the object behind the camera
+    // (fitted to the few points landing just in front); the solver now rejects them.
+    for e in &all {
+        assert!(
+            e.r.iter().chain(&e.t).all(|v| v.is_finite()) && e.t[2] > 0.0,
+            "a pose in front of the camera: {e:?}"
+        );
+    }
+    let targets = ds.test_targets().unwrap().expect("LM-O has test targets");
+    let mut ids: Vec<u32> = targets.iter().map(|t| t.obj_id).collect();
+    ids.sort_unstable();
+    ids.dedup();
+    let models = EvalModels::load(&ds, &ids).unwrap();
+    let rep = dpod_eval::evaluate(
+        &ds,
+        "test",
+        &targets,
+        &all,
+        &models,
+        &EvalConfig::default(),
+        None,
+        false,
+    )
+    .unwrap();
+    let label = if builtin { "built-in" } else { "ground-truth" };
+    for (id, o) in &rep.per_object {
+        eprintln!(
+            "{label} boxes, object {id:2}: {:3} targets, AR_MSSD {:.3}, AR_MSPD {:.3}, \
+             ADD(-S) {:.3}",
+            o.targets, o.ar_mssd, o.ar_mspd, o.add_recall
+        );
+    }
+    eprintln!(
+        "{label} boxes: {} poses for {} targets, AR_MSSD {:.3}, AR_MSPD {:.3}, \
+         ADD(-S) recall {:.3}, {:.0} ms per image (detector {:.0} ms)",
+        all.len(),
+        rep.targets,
+        rep.ar_mssd,
+        rep.ar_mspd,
+        rep.add_recall,
+        1e3 * (times.load + times.detect + times.pipeline) / times.images as f64,
+        1e3 * times.detect / times.images as f64,
+    );
+    assert_eq!(rep.estimates_read, all.len());
+    assert!(!all.is_empty(), "{label} boxes gave no pose");
+    let crops = CropFigures::of(&quality);
+    eprintln!(
+        "{label} boxes, {} crops with ground truth: mean mask IoU {:.3} (the box as a mask \
+         {:.3}), median correspondence error {:.1} mm (the model centre {:.1} mm)",
+        quality.len(),
+        crops.mask_iou,
+        crops.box_iou,
+        crops.corr_err_mm,
+        crops.centre_err_mm
+    );
+    Some((rep, crops))
+}
+
+/// Means of the crop IoUs and medians of the per-crop correspondence errors.
+struct CropFigures {
+    mask_iou: f64,
+    box_iou: f64,
+    corr_err_mm: f64,
+    centre_err_mm: f64,
+}
+
+impl CropFigures {
+    fn of(q: &[CropQuality]) -> Self {
+        assert!(!q.is_empty(), "no crop overlaps its ground truth");
+        let mean = |f: &dyn Fn(&CropQuality) -> f64| q.iter().map(f).sum::<f64>() / q.len() as f64;
+        let median = |f: &dyn Fn(&CropQuality) -> Option<f64>| {
+            let mut v: Vec<f64> = q.iter().filter_map(f).collect();
+            v.sort_by(f64::total_cmp);
+            v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+        };
+        Self {
+            mask_iou: mean(&|c| c.mask_iou),
+            box_iou: mean(&|c| c.box_iou),
+            corr_err_mm: median(&|c| c.corr_err_mm),
+            centre_err_mm: median(&|c| c.centre_err_mm),
+        }
+    }
+}
+
+/// The floors of one kind of boxes.
+fn check((rep, crops): (dpod_eval::EvalReport, CropFigures), ar_mspd_floor: f64) {
+    assert!(
+        rep.ar_mspd >= ar_mspd_floor,
+        "AR_MSPD {} below {ar_mspd_floor}",
+        rep.ar_mspd
+    );
+    assert!(
+        crops.mask_iou >= crops.box_iou + MASK_OVER_BOX,
+        "mean mask IoU {} against {} for the box",
+        crops.mask_iou,
+        crops.box_iou
+    );
+}
+
+#[test]
+fn ground_truth_boxes() {
+    if let Some(r) = estimate_and_evaluate(false) {
+        check(r, GT_AR_MSPD_FLOOR);
+    }
+}
+
+#[test]
+fn builtin_detector_boxes() {
+    if let Some(r) = estimate_and_evaluate(true) {
+        check(r, BUILTIN_AR_MSPD_FLOOR);
+    }
+}
