@@ -40,7 +40,8 @@ fn estimate_and_evaluate(builtin: bool) -> Option<(dpod_eval::EvalReport, CropFi
     let mut pipeline = Pipeline::new(predictor, Variant::Rgb);
     pipeline.crop_size = pipeline.predictor.crop_size().unwrap();
     pipeline.keep_correspondences = true;
-    let mut truth = GroundTruthModels::load(&ctx, &ds, &infos).unwrap();
+    let mut truth =
+        GroundTruthModels::load(&ctx, &ds, &infos.keys().copied().collect::<Vec<_>>()).unwrap();
     let mut quality: Vec<CropQuality> = Vec::new();
     let mut source = if builtin {
         DetectionSource::Builtin(Box::new(nets.builtin_detector(&ctx).unwrap()))

@@ -44,7 +44,8 @@ fn perfect_correspondences_give_full_recall_for_both_variants() {
     };
     let mut pipeline = Pipeline::new(predictor, Variant::Rgb);
     pipeline.keep_correspondences = true;
-    let mut truth = GroundTruthModels::load(&ctx, &ds, &infos).unwrap();
+    let mut truth =
+        GroundTruthModels::load(&ctx, &ds, &infos.keys().copied().collect::<Vec<_>>()).unwrap();
     let mut quality = Vec::new();
     let eval_models = EvalModels::load(&ds, &[1]).unwrap();
     let targets = ds.test_targets().unwrap().unwrap();

@@ -38,11 +38,7 @@ fn load(id: u32) -> Option<Object> {
     let mesh = dpod::mesh::load_mesh(&dir.join(format!("models_eval/obj_{id:06}.ply"))).unwrap();
     let infos = dpod::mesh::load_models_info(&dir.join("models/models_info.json")).unwrap();
     let info = infos[&id].clone();
-    let cont: Vec<([f64; 3], [f64; 3])> = info
-        .symmetries_continuous
-        .iter()
-        .map(|c| (c.axis, c.offset))
-        .collect();
+    let cont = info.continuous_symmetry_pairs();
     let sym = Symmetries::from_bop(&info.symmetries_discrete, &cont).unwrap();
     let frame = NocsFrame::new(info.min.into(), info.size.into()).unwrap();
     let points = mesh

@@ -77,11 +77,7 @@ fn lmo_canonical_poses_render_like_the_originals() {
     let mut changed = 0;
     for (m, id) in [10u32, 11].iter().enumerate() {
         let info = &infos[id];
-        let cont: Vec<([f64; 3], [f64; 3])> = info
-            .symmetries_continuous
-            .iter()
-            .map(|c| (c.axis, c.offset))
-            .collect();
+        let cont = info.continuous_symmetry_pairs();
         let syms = Symmetries::from_bop(&info.symmetries_discrete, &cont).unwrap();
         for _ in 0..20 {
             let pose = Pose::new(random_rotation(&mut rng), DVec3::new(0.0, 0.0, 600.0));

@@ -11,10 +11,11 @@
 //!   copying the model, logs, curves and validation metrics into `assets/demo/cenet/`, then the
 //!   demo detector (`assets/demo/detector/train.json`) into `assets/demo/detector/`. Extra
 //!   arguments go to every `dpod train` run (e.g. `--resume` after an interruption).
-//! - `train-lmo`: retrains the eight LM-O CENets (`assets/lmo/cenet/obj_*/train.json`, synthetic
-//!   data only) one after the other in `target/train-lmo/`, writing each model (as bf16), log,
-//!   curves and validation metrics into its `assets/lmo/cenet/obj_*` folder. Extra arguments go
-//!   to every `dpod train` run.
+//! - `train-lmo`: retrains the eight LM-O CENets (synthetic data only) one after the other, each
+//!   in two stages: `assets/lmo/cenet/obj_*/train.json` in `target/train-lmo/`, then
+//!   `finetune.json` from its result in `target/train-lmo-ft/`; writes each model (as bf16),
+//!   both stages' logs and curves (`finetune_` prefix) and the validation metrics into its
+//!   `assets/lmo/cenet/obj_*` folder. Extra arguments go to every `dpod train` run.
 use std::path::Path;
 use std::process::{Command, ExitCode};
 
@@ -171,10 +172,28 @@ fn dpod_release(args: &[&str]) -> Command {
 fn train_lmo(extra: &[String]) -> Result<(), String> {
     for id in LMO_OBJECTS {
         let dir = Path::new("assets/lmo/cenet").join(format!("obj_{id:06}"));
-        let out = Path::new("target/train-lmo").join(format!("obj_{id:06}"));
-        let mut train = dpod_release(&["train", "--config"]);
-        train.arg(dir.join("train.json")).arg("--out").arg(&out);
-        run(train.args(extra))?;
+        // Stage 1 (train.json) from the pretrained encoder, stage 2 (finetune.json, whose
+        // `init_weights` names stage 1's model) on the view sphere.
+        let stages = [
+            ("train.json", Path::new("target/train-lmo"), ""),
+            (
+                "finetune.json",
+                Path::new("target/train-lmo-ft"),
+                "finetune_",
+            ),
+        ];
+        for (config, root, prefix) in stages {
+            let out = root.join(format!("obj_{id:06}"));
+            let mut train = dpod_release(&["train", "--config"]);
+            train.arg(dir.join(config)).arg("--out").arg(&out);
+            run(train.args(extra))?;
+            for f in ["log.csv", "curves.png"] {
+                let (src, dst) = (out.join(f), dir.join(format!("{prefix}{f}")));
+                std::fs::copy(&src, &dst)
+                    .map_err(|e| format!("copying {} to {}: {e}", src.display(), dst.display()))?;
+            }
+        }
+        let out = Path::new("target/train-lmo-ft").join(format!("obj_{id:06}"));
         // Shipped as bf16 (half the file; `dpod convert-weights`).
         let mut convert = dpod_release(&["convert-weights", "--storage", "bf16", "--input"]);
         convert
@@ -182,11 +201,9 @@ fn train_lmo(extra: &[String]) -> Result<(), String> {
             .arg("--out")
             .arg(dir.join("model.safetensors"));
         run(&mut convert)?;
-        for f in ["log.csv", "curves.png", "validation.json"] {
-            let (src, dst) = (out.join(f), dir.join(f));
-            std::fs::copy(&src, &dst)
-                .map_err(|e| format!("copying {} to {}: {e}", src.display(), dst.display()))?;
-        }
+        let (src, dst) = (out.join("validation.json"), dir.join("validation.json"));
+        std::fs::copy(&src, &dst)
+            .map_err(|e| format!("copying {} to {}: {e}", src.display(), dst.display()))?;
         eprintln!(
             "xtask: the CENet of LM-O object {id} is in {}",
             dir.display()

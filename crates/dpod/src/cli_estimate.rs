@@ -114,34 +114,18 @@ pub fn run(args: &EstimateArgs) -> Result<()> {
         Some(s) => vec![s],
         None => ds.scene_ids(&args.split)?,
     };
-    // Overlays: the renderer of the ground-truth NOCS panels.
-    let mut vis_render = None;
-    if let Some(v) = &args.vis {
-        std::fs::create_dir_all(v).with_context(|| format!("creating {}", v.display()))?;
+    // The networks' objects on the GPU, rendered as ground truth for the overlays' NOCS panels
+    // and the crop figures.
+    let mut truth = None;
+    if args.vis.is_some() || args.correspondence_errors.is_some() {
         pipeline.keep_correspondences = true;
         let ids: Vec<u32> = nets.networks.keys().copied().collect();
-        let meshes = ids
-            .iter()
-            .map(|&id| dpod::mesh::load_mesh(&ds.model_path(id)))
-            .collect::<Result<Vec<_>, _>>()?;
-        let refs: Vec<&dpod::mesh::Mesh> = meshes.iter().collect();
-        let store = dpod::render::MeshStore::new(&ctx, &refs)?;
-        vis_render = Some((dpod::render::Renderer::new(ctx.clone()), store, ids));
+        let models = dpod::models::ObjectModels::load(&ds, &ids, &ctx)?;
+        truth = Some(dpod::crop_quality::GroundTruthModels::new(&ctx, models)?);
     }
-    let mut truth = match &args.correspondence_errors {
-        Some(_) => {
-            pipeline.keep_correspondences = true;
-            let infos: std::collections::BTreeMap<u32, _> = nets
-                .networks
-                .keys()
-                .filter_map(|id| infos.get(id).map(|i| (*id, i.clone())))
-                .collect();
-            Some(dpod::crop_quality::GroundTruthModels::load(
-                &ctx, &ds, &infos,
-            )?)
-        }
-        None => None,
-    };
+    if let Some(v) = &args.vis {
+        std::fs::create_dir_all(v).with_context(|| format!("creating {}", v.display()))?;
+    }
     let mut quality = Vec::new();
     let mut times = StageTimes::default();
     let mut all = Vec::new();
@@ -161,7 +145,7 @@ pub fn run(args: &EstimateArgs) -> Result<()> {
                     res.im_id,
                     res.poses.len()
                 );
-                if let Some(truth) = &mut truth {
+                if let (Some(truth), Some(_)) = (&mut truth, &args.correspondence_errors) {
                     let gts = scene
                         .gt
                         .get(&res.im_id)
@@ -215,7 +199,7 @@ pub fn run(args: &EstimateArgs) -> Result<()> {
                     image,
                     gts,
                     &infos,
-                    vis_render.as_mut().expect("set up with --vis"),
+                    truth.as_mut().expect("set up with --vis"),
                 )?;
                 let img = dpod::overlay::with_panels(&img, &panels);
                 let path = dir.join(format!("{sid:06}_{:06}.png", res.im_id));
@@ -333,7 +317,7 @@ fn nocs_panels(
     image: &dpod::pipeline::ImageInput<'_>,
     gts: &[dpod::data::GtPose],
     infos: &std::collections::BTreeMap<u32, dpod::mesh::ModelInfo>,
-    (renderer, store, ids): &mut (dpod::render::Renderer, dpod::render::MeshStore, Vec<u32>),
+    truth: &mut dpod::crop_quality::GroundTruthModels,
 ) -> Result<Vec<Vec<image::RgbImage>>> {
     use dpod::geometry::{DVec3, NocsFrame, Pose};
     let cam = &image.camera;
@@ -370,7 +354,7 @@ fn nocs_panels(
                 };
                 d(a).total_cmp(&d(b))
             });
-        let (Some(gt), Some(mesh)) = (gt, ids.iter().position(|&i| i == id)) else {
+        let (Some(gt), Some(mesh)) = (gt, truth.models.index(id)) else {
             continue;
         };
         let (fx, fy, cx, cy) = c.crop.crop_intrinsics(cam.fx, cam.fy, cam.cx, cam.cy);
@@ -389,7 +373,9 @@ fn nocs_panels(
         slots.push(panels.len() - 1);
     }
     if !views.is_empty() {
-        let rendered = renderer.render(store, &views, &Default::default())?;
+        let rendered = truth
+            .renderer
+            .render(&truth.models.store, &views, &Default::default())?;
         for (r, &k) in rendered.iter().zip(&slots) {
             let n: Vec<Option<[f64; 3]>> = r
                 .instance

@@ -167,11 +167,20 @@ pub struct SynthCropsArgs {
     /// Crop size.
     #[arg(long, default_value_t = 128)]
     size: u32,
+    /// Camera elevations LOW HIGH (degrees above the model's xy plane): view-sphere rotations,
+    /// as `sampler.rotations` of a training config; uniform rotations otherwise.
+    #[arg(long, num_args = 2, value_names = ["LOW", "HIGH"])]
+    elevation: Option<Vec<f64>>,
+    /// With --elevation: the largest roll about the optical axis, degrees.
+    #[arg(long, default_value_t = 180.0, requires = "elevation")]
+    roll: f64,
 }
 
 /// Dumps CENet training crops as PNGs so a person can inspect them.
 pub fn run_synth_crops(args: &SynthCropsArgs) -> Result<()> {
-    use dpod::synth_crops::{Backgrounds, CropSampler, CropSamplerConfig, Modality, SynthModel};
+    use dpod::synth_crops::{
+        Backgrounds, CropSampler, CropSamplerConfig, Modality, RotationPrior, SynthModel,
+    };
     let ctx = dpod::gpu::GpuContext::shared()?;
     let (meshes, infos) = load_model_folder(&args.models, &[])?;
     let modality = match args.modality.as_str() {
@@ -182,11 +191,7 @@ pub fn run_synth_crops(args: &SynthCropsArgs) -> Result<()> {
     let mut models = Vec::new();
     for (id, mesh) in meshes {
         let info = &infos[&id];
-        let cont: Vec<([f64; 3], [f64; 3])> = info
-            .symmetries_continuous
-            .iter()
-            .map(|c| (c.axis, c.offset))
-            .collect();
+        let cont = info.continuous_symmetry_pairs();
         models.push(SynthModel {
             mesh,
             frame: dpod::render::NocsFrame {
@@ -201,9 +206,18 @@ pub fn run_synth_crops(args: &SynthCropsArgs) -> Result<()> {
         Some(dir) => Backgrounds::from_dir(dir)?,
         None => Backgrounds::procedural(),
     };
+    let rotations = match &args.elevation {
+        Some(e) => RotationPrior::ViewSphere {
+            elevation: (e[0], e[1]),
+            roll: args.roll,
+        },
+        None => RotationPrior::Uniform,
+    };
+    rotations.validate().map_err(anyhow::Error::msg)?;
     let cfg = CropSamplerConfig {
         size: args.size,
         modality,
+        rotations,
         ..Default::default()
     };
     let mut sampler = CropSampler::new(ctx, models, backgrounds, cfg)?;

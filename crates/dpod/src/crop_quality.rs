@@ -11,9 +11,9 @@ use std::collections::BTreeMap;
 use anyhow::{Context, Result};
 use dpod_data::GtPose;
 use dpod_geometry::{Camera, DVec2, DVec3, Pose, SymTransform, Symmetries};
-use dpod_mesh::ModelInfo;
-use dpod_render::{Intrinsics, MeshStore, NocsFrame, RenderInstance, Renderer, View};
+use dpod_render::{Intrinsics, NocsFrame, RenderInstance, Renderer, View};
 
+use crate::models::ObjectModels;
 use crate::pipeline::CropCorrespondences;
 
 /// One crop's figures.
@@ -35,43 +35,40 @@ pub struct CropQuality {
 /// The ground truth of a set of objects on the GPU, for [`crop_quality`].
 pub struct GroundTruthModels {
     pub renderer: Renderer,
-    pub store: MeshStore,
-    /// Object id → (mesh index in `store`, NOCS frame, BOP symmetry transformations).
-    pub objects: BTreeMap<u32, (usize, dpod_geometry::NocsFrame, Vec<SymTransform>)>,
+    pub models: ObjectModels,
+    /// Object id → (NOCS frame, BOP symmetry transformations).
+    objects: BTreeMap<u32, (dpod_geometry::NocsFrame, Vec<SymTransform>)>,
 }
 
 impl GroundTruthModels {
-    /// `models/obj_{id}.ply` of `ds` for each id of `infos` (NOCS frames and symmetries from
+    /// `models/obj_{id}.ply` of `ds` for each id (NOCS frames and symmetries from
     /// `models_info.json`).
     pub fn load(
         ctx: &std::sync::Arc<dpod_gpu::GpuContext>,
         ds: &dpod_data::BopDataset,
-        infos: &BTreeMap<u32, ModelInfo>,
+        ids: &[u32],
     ) -> Result<Self> {
-        let mut meshes = Vec::new();
+        Self::new(ctx, ObjectModels::load(ds, ids, ctx)?)
+    }
+
+    /// Over models already on the GPU; every object needs its `models_info.json` entry.
+    pub fn new(ctx: &std::sync::Arc<dpod_gpu::GpuContext>, models: ObjectModels) -> Result<Self> {
         let mut objects = BTreeMap::new();
-        for (&id, info) in infos {
-            let path = ds.model_path(id);
-            meshes.push(dpod_mesh::load_mesh(&path).with_context(|| format!("object {id}"))?);
-            let cont: Vec<([f64; 3], [f64; 3])> = info
-                .symmetries_continuous
-                .iter()
-                .map(|c| (c.axis, c.offset))
-                .collect();
-            let sym = Symmetries::from_bop(&info.symmetries_discrete, &cont)
-                .with_context(|| format!("symmetries of object {id}"))?;
-            let frame = dpod_geometry::NocsFrame::new(
-                info.min.into(),
-                info.size.map(|s| s.max(1e-9)).into(),
-            )?;
-            objects.insert(id, (meshes.len() - 1, frame, sym.bop_transformations()));
+        for &id in &models.ids {
+            let info = models
+                .infos
+                .get(&id)
+                .with_context(|| format!("object {id} has no models_info.json entry"))?;
+            let sym =
+                Symmetries::from_bop(&info.symmetries_discrete, &info.continuous_symmetry_pairs())
+                    .with_context(|| format!("symmetries of object {id}"))?;
+            let f = models.nocs_frame(id).expect("a loaded object");
+            let frame = dpod_geometry::NocsFrame::new(f.min.into(), f.size.into())?;
+            objects.insert(id, (frame, sym.bop_transformations()));
         }
-        let refs: Vec<&dpod_mesh::Mesh> = meshes.iter().collect();
-        let store = MeshStore::new(ctx, &refs)
-            .with_context(|| format!("uploading the models of {}", ds.root().display()))?;
         Ok(Self {
             renderer: Renderer::new(ctx.clone()),
-            store,
+            models,
             objects,
         })
     }
@@ -96,7 +93,9 @@ pub fn crop_quality(
         let mut v = View::new(Intrinsics { fx, fy, cx, cy }, s, s);
         let mut candidates = Vec::new();
         for g in gts {
-            let Some((mesh, frame, _)) = models.objects.get(&g.obj_id) else {
+            let (Some((frame, _)), Some(mesh)) =
+                (models.objects.get(&g.obj_id), models.models.index(g.obj_id))
+            else {
                 continue;
             };
             if g.obj_id == c.detection.obj_id {
@@ -104,7 +103,7 @@ pub fn crop_quality(
             }
             let pose = Pose::from_row_major(&g.cam_r_m2c, &g.cam_t_m2c);
             v.instances.push(RenderInstance {
-                mesh: *mesh,
+                mesh,
                 rotation: pose.r_row_major(),
                 translation: pose.t.to_array(),
                 nocs: Some(NocsFrame {
@@ -125,10 +124,10 @@ pub fn crop_quality(
     }
     let rendered = models
         .renderer
-        .render(&models.store, &views, &Default::default())?;
+        .render(&models.models.store, &views, &Default::default())?;
     for (r, (k, candidates)) in rendered.iter().zip(&slots) {
         let c = &crops[*k];
-        let (_, frame, syms) = &models.objects[&c.detection.obj_id];
+        let (frame, syms) = &models.objects[&c.detection.obj_id];
         let s = c.crop.size;
         let b = c.detection.bbox;
         let in_box: Vec<bool> = (0..s * s)
@@ -148,14 +147,7 @@ pub fn crop_quality(
                     .count()
             })
             .expect("at least one candidate");
-        let mut pred: Vec<Option<DVec3>> = vec![None; s * s];
-        for corr in &c.correspondences {
-            let p = c.crop.to_crop(corr.pixel);
-            let (x, y) = (p.x.round(), p.y.round());
-            if x >= 0.0 && y >= 0.0 && (x as usize) < s && (y as usize) < s {
-                pred[y as usize * s + x as usize] = Some(corr.model);
-            }
-        }
+        let pred = crate::overlay::predicted_points(&c.crop, &c.correspondences);
         let (mut inter, mut union, mut box_inter, mut box_union, mut gt_count) = (0, 0, 0, 0, 0);
         let (mut p3, mut g3) = (Vec::new(), Vec::new());
         for (i, (&inst, n)) in r.instance.iter().zip(&r.nocs).enumerate() {

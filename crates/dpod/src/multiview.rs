@@ -87,11 +87,7 @@ pub fn refine_models(
             .get(&id)
             .with_context(|| format!("object {id} is not in models_info.json"))?;
         let mesh = dpod_mesh::load_mesh(&ds.model_path(id))?;
-        let cont: Vec<([f64; 3], [f64; 3])> = info
-            .symmetries_continuous
-            .iter()
-            .map(|c| (c.axis, c.offset))
-            .collect();
+        let cont = info.continuous_symmetry_pairs();
         let sym = dpod_geometry::Symmetries::from_bop(&info.symmetries_discrete, &cont)?;
         let frame = dpod_geometry::NocsFrame::new(info.min.into(), info.size.into())?;
         let step = mesh.positions.len().div_ceil(2000).max(1);

@@ -78,6 +78,25 @@ pub fn nocs_panel(size: usize, nocs: &[Option<[f64; 3]>]) -> image::RgbImage {
     })
 }
 
+/// The predicted model point (mm) of every crop pixel (row-major `size × size`) from a
+/// detection's correspondences, each of which holds its image pixel; pixels without one are
+/// `None`.
+pub fn predicted_points(
+    crop: &dpod_cenet::CropTransform,
+    correspondences: &[dpod_geometry::Correspondence],
+) -> Vec<Option<dpod_geometry::DVec3>> {
+    let s = crop.size;
+    let mut out = vec![None; s * s];
+    for c in correspondences {
+        let p = crop.to_crop(c.pixel);
+        let (x, y) = (p.x.round(), p.y.round());
+        if x >= 0.0 && y >= 0.0 && (x as usize) < s && (y as usize) < s {
+            out[y as usize * s + x as usize] = Some(c.model);
+        }
+    }
+    out
+}
+
 /// The predicted NOCS crop of a detection from its correspondences (each holds its image
 /// pixel and model point; the model point in the NOCS frame is the predicted colour).
 pub fn predicted_nocs(
@@ -85,17 +104,10 @@ pub fn predicted_nocs(
     correspondences: &[dpod_geometry::Correspondence],
     frame: &dpod_geometry::NocsFrame,
 ) -> Vec<Option<[f64; 3]>> {
-    let s = crop.size;
-    let mut out = vec![None; s * s];
-    for c in correspondences {
-        let p = crop.to_crop(c.pixel);
-        let (x, y) = (p.x.round(), p.y.round());
-        if x >= 0.0 && y >= 0.0 && (x as usize) < s && (y as usize) < s {
-            let n = (c.model - frame.min) / frame.size;
-            out[y as usize * s + x as usize] = Some(n.to_array());
-        }
-    }
-    out
+    predicted_points(crop, correspondences)
+        .into_iter()
+        .map(|m| m.map(|m| ((m - frame.min) / frame.size).to_array()))
+        .collect()
 }
 
 /// `main` with rows of panel pairs below it (each row: predicted | ground truth, or only the

@@ -60,15 +60,9 @@ impl EvalModels {
             let info = infos
                 .get(&id)
                 .with_context(|| format!("object {id} has no entry in {}", info_path.display()))?;
-            let sym = Symmetries::from_bop(
-                &info.symmetries_discrete,
-                &info
-                    .symmetries_continuous
-                    .iter()
-                    .map(|c| (c.axis, c.offset))
-                    .collect::<Vec<_>>(),
-            )
-            .with_context(|| format!("symmetries of object {id}"))?;
+            let sym =
+                Symmetries::from_bop(&info.symmetries_discrete, &info.continuous_symmetry_pairs())
+                    .with_context(|| format!("symmetries of object {id}"))?;
             let points: Vec<DVec3> = mesh
                 .positions
                 .iter()

@@ -69,6 +69,15 @@ pub enum ModelsInfoError {
 }
 
 impl ModelInfo {
+    /// The continuous symmetries as `(axis, offset)` pairs, the form
+    /// `dpod_geometry::Symmetries::from_bop` takes.
+    pub fn continuous_symmetry_pairs(&self) -> Vec<([f64; 3], [f64; 3])> {
+        self.symmetries_continuous
+            .iter()
+            .map(|c| (c.axis, c.offset))
+            .collect()
+    }
+
     /// The NOCS frame of the paper (eq. 1-2): `(min, size)` of the bounding box, so that
     /// `nocs = (p - min) / size` lies in `[0, 1]^3`.
     pub fn nocs_min_size(&self) -> ([f64; 3], [f64; 3]) {

@@ -18,7 +18,7 @@ use dpod_render::{
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::{photometric, random_rotation, Backgrounds, Photometric, SynthError};
+use crate::{photometric, random_rotation, Backgrounds, Photometric, RotationPrior, SynthError};
 
 /// Input modality of the crops.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -57,6 +57,8 @@ pub struct CropSamplerConfig {
     pub modality: Modality,
     /// Indices of the models that may be the target (empty: any); every model may occlude.
     pub targets: Vec<usize>,
+    /// The target's rotations (occluders are always uniformly rotated).
+    pub rotations: RotationPrior,
 }
 
 impl Default for CropSamplerConfig {
@@ -78,6 +80,7 @@ impl Default for CropSamplerConfig {
             photometric: Photometric::default(),
             modality: Modality::Rgb,
             targets: Vec::new(),
+            rotations: RotationPrior::Uniform,
         }
     }
 }
@@ -172,6 +175,7 @@ impl CropSampler {
         if config.size == 0 || config.distance.0 <= 0.0 || config.distance.1 < config.distance.0 {
             return Err(SynthError::Config(format!("invalid config {config:?}")));
         }
+        config.rotations.validate().map_err(SynthError::Config)?;
         let refs: Vec<&Mesh> = models.iter().map(|m| &m.mesh).collect();
         let store = MeshStore::new(&ctx, &refs)?;
         Ok(Self {
@@ -200,7 +204,7 @@ impl CropSampler {
             cfg.targets[rng.random_range(0..cfg.targets.len())]
         };
         let m = &self.models[model];
-        let rot = DMat3::from_cols_array(&random_rotation(rng)).transpose();
+        let rot = DMat3::from_cols_array(&cfg.rotations.sample(rng)).transpose();
         let z = rng.random_range(cfg.distance.0..=cfg.distance.1);
         let (w, h) = cfg.image_size;
         let u = rng.random_range(0.2..0.8) * w as f64;

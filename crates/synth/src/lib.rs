@@ -11,7 +11,7 @@ mod scenes;
 pub use augment::{photometric, Photometric};
 pub use backgrounds::{list_images, photo_background, procedural_background, Backgrounds};
 pub use crops::{CropSample, CropSampler, CropSamplerConfig, Modality, SynthModel};
-pub use rotation::random_rotation;
+pub use rotation::{random_rotation, view_sphere_rotation, RotationPrior};
 pub use scenes::{SceneSample, SceneSampler, SceneSamplerConfig};
 
 /// Errors of synthetic data generation.

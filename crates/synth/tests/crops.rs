@@ -1,9 +1,11 @@
-//! Training crops: targets agree with the geometry, samples are deterministic per index, and
-//! both modalities produce finite inputs.
+//! Training crops: targets agree with the geometry, samples are deterministic per index, both
+//! modalities produce finite inputs, and view-sphere rotations stay within their bounds.
 use dpod_geometry::{DVec2, DVec3, Symmetries};
 use dpod_mesh::{primitives::demo_object, ModelInfo};
 use dpod_render::NocsFrame;
-use dpod_synth::{Backgrounds, CropSampler, CropSamplerConfig, Modality, SynthModel};
+use dpod_synth::{
+    Backgrounds, CropSampler, CropSamplerConfig, Modality, RotationPrior, SynthModel,
+};
 
 fn model() -> SynthModel {
     let mesh = demo_object();
@@ -86,4 +88,48 @@ fn depth_crops_are_finite_and_zero_mean_locally() {
         // Eq. 8 removes the distance: values are offsets of at most a few object sizes.
         assert!(smp.input.iter().all(|v| v.abs() < 1000.0));
     }
+}
+
+#[test]
+fn view_sphere_crops_keep_the_camera_within_the_elevation_and_roll_bounds() {
+    let ctx = dpod_gpu::GpuContext::shared().expect("a GPU adapter (lavapipe in CI) is required");
+    let cfg = CropSamplerConfig {
+        size: 32,
+        rotations: RotationPrior::ViewSphere {
+            elevation: (20.0, 50.0),
+            roll: 30.0,
+        },
+        occluder_probability: 0.0,
+        ..Default::default()
+    };
+    let mut s = CropSampler::new(ctx, vec![model()], Backgrounds::procedural(), cfg).unwrap();
+    for (i, smp) in s.sample(5, 0, 24).unwrap().iter().enumerate() {
+        // The optical axis in model coordinates, and the model's +z in the camera.
+        let axis = smp.pose.r.transpose() * DVec3::Z;
+        let elevation = (-axis.z).asin().to_degrees();
+        let up = smp.pose.r * DVec3::Z;
+        let roll = up.x.atan2(-up.y).to_degrees();
+        assert!(
+            (20.0 - 1e-9..=50.0 + 1e-9).contains(&elevation),
+            "sample {i}: elevation {elevation}"
+        );
+        assert!(roll.abs() <= 30.0 + 1e-9, "sample {i}: roll {roll}");
+    }
+}
+
+#[test]
+fn an_invalid_view_sphere_is_refused() {
+    let ctx = dpod_gpu::GpuContext::shared().expect("a GPU adapter (lavapipe in CI) is required");
+    let cfg = CropSamplerConfig {
+        rotations: RotationPrior::ViewSphere {
+            elevation: (50.0, 20.0),
+            roll: 30.0,
+        },
+        ..Default::default()
+    };
+    let err = CropSampler::new(ctx, vec![model()], Backgrounds::procedural(), cfg)
+        .err()
+        .expect("low > high must be refused")
+        .to_string();
+    assert!(err.contains("elevation"), "{err}");
 }

@@ -44,6 +44,39 @@ pub struct SamplerConfig {
     pub box_jitter: f64,
     pub occluder_probability: f64,
     pub max_occlusion: f64,
+    /// The target's rotations: `"uniform"` (default) or
+    /// `{"view_sphere": {"elevation": [low, high], "roll": max}}` in degrees.
+    #[serde(skip_serializing_if = "RotationConfig::is_uniform")]
+    pub rotations: RotationConfig,
+}
+
+/// The config-file form of [`dpod_synth::RotationPrior`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum RotationConfig {
+    /// Uniform on SO(3).
+    #[default]
+    Uniform,
+    /// Cameras on the view sphere around the model's +z axis (see `RotationPrior`).
+    ViewSphere { elevation: [f64; 2], roll: f64 },
+}
+
+impl RotationConfig {
+    fn is_uniform(&self) -> bool {
+        *self == RotationConfig::Uniform
+    }
+
+    pub fn prior(&self) -> dpod_synth::RotationPrior {
+        match *self {
+            RotationConfig::Uniform => dpod_synth::RotationPrior::Uniform,
+            RotationConfig::ViewSphere { elevation, roll } => {
+                dpod_synth::RotationPrior::ViewSphere {
+                    elevation: (elevation[0], elevation[1]),
+                    roll,
+                }
+            }
+        }
+    }
 }
 
 impl Default for SamplerConfig {
@@ -54,6 +87,7 @@ impl Default for SamplerConfig {
             box_jitter: 0.1,
             occluder_probability: 0.5,
             max_occlusion: 0.6,
+            rotations: RotationConfig::Uniform,
         }
     }
 }
@@ -155,6 +189,14 @@ impl TrainConfig {
     /// Checks values the loop cannot run with.
     pub fn validate(&self) -> Result<(), String> {
         self.network.validate().map_err(|e| e.to_string())?;
+        if self.init_weights.is_some() && self.pretrained_encoder.is_some() {
+            // Loading the encoder over `init_weights` would undo its encoder's training.
+            return Err(
+                "init_weights and pretrained_encoder exclude each other: init_weights already \
+                 holds a trained encoder"
+                    .into(),
+            );
+        }
         if self.batch_size == 0 {
             return Err("batch_size must be at least 1".into());
         }
@@ -171,6 +213,11 @@ impl TrainConfig {
         if !(d[0] > 0.0 && d[1] >= d[0]) {
             return Err(format!("sampler.distance {d:?} must be 0 < near <= far"));
         }
+        self.sampler
+            .rotations
+            .prior()
+            .validate()
+            .map_err(|e| format!("sampler.rotations: {e}"))?;
         if self.network.in_channels != 1 && self.network.in_channels != 3 {
             return Err(format!(
                 "network.in_channels {} must be 3 (RGB) or 1 (depth)",
@@ -238,5 +285,38 @@ mod tests {
         assert!(bad.validate().unwrap_err().contains("batch_size"));
         let typo = json.replace("\"batch_size\"", "\"batchsize\"");
         assert!(serde_json::from_str::<TrainConfig>(&typo).is_err());
+    }
+
+    #[test]
+    fn view_sphere_rotations_parse_round_trip_and_are_checked() {
+        let mut c = cfg();
+        let uniform = serde_json::to_string(&c).unwrap();
+        // The default is not written, so older configs and checkpoints stay identical.
+        assert!(!uniform.contains("rotations"));
+        c.sampler.rotations = RotationConfig::ViewSphere {
+            elevation: [0.0, 90.0],
+            roll: 90.0,
+        };
+        let json = serde_json::to_string(&c).unwrap();
+        assert!(
+            json.contains(r#""rotations":{"view_sphere":{"elevation":[0.0,90.0],"roll":90.0}}"#)
+        );
+        let back: TrainConfig = serde_json::from_str(&json).unwrap();
+        assert_eq!(back, c);
+        assert!(c.validate().is_ok());
+        c.sampler.rotations = RotationConfig::ViewSphere {
+            elevation: [60.0, 10.0],
+            roll: 0.0,
+        };
+        assert!(c.validate().unwrap_err().contains("sampler.rotations"));
+    }
+
+    #[test]
+    fn init_weights_and_a_pretrained_encoder_exclude_each_other() {
+        let mut c = cfg();
+        c.init_weights = Some("stage1/model.safetensors".into());
+        assert!(c.validate().is_ok());
+        c.pretrained_encoder = Some("mobilenetv2_features.safetensors".into());
+        assert!(c.validate().unwrap_err().contains("exclude each other"));
     }
 }

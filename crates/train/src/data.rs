@@ -33,11 +33,7 @@ pub fn load_synth_models(dir: &Path, ids: &[u32]) -> Result<Vec<LoadedModel>, Tr
             .get(&id)
             .cloned()
             .unwrap_or_else(|| ModelInfo::from_mesh(&mesh));
-        let cont: Vec<([f64; 3], [f64; 3])> = info
-            .symmetries_continuous
-            .iter()
-            .map(|c| (c.axis, c.offset))
-            .collect();
+        let cont = info.continuous_symmetry_pairs();
         let symmetries = Symmetries::from_bop(&info.symmetries_discrete, &cont)
             .map_err(|e| TrainError::io(&info_path, format!("symmetries of object {id}: {e}")))?;
         let model = SynthModel {
@@ -94,6 +90,7 @@ pub fn sampler_config(cfg: &TrainConfig) -> CropSamplerConfig {
         },
         // The run's object is model 0 (see `trainer`); the others only occlude.
         targets: vec![0],
+        rotations: s.rotations.prior(),
         ..Default::default()
     }
 }
