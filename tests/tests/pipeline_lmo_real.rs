@@ -15,13 +15,13 @@ use dpod_data::{BopDataset, Scene};
 use dpod_eval::{EvalConfig, EvalModels};
 use dpod_tests::{data_dir, gpu};
 
-/// Measured with ground-truth boxes (383 crops, 365 targets): AR_MSSD 0.000, AR_MSPD 0.013,
-/// ADD(-S) 0.000; mean mask IoU 0.687 against 0.592 for the box as the mask; median
-/// correspondence error 75.3 mm (the model centre as every prediction: 49.7 mm).
-const GT_AR_MSPD_FLOOR: f64 = 0.006;
+/// Measured with ground-truth boxes (383 crops, 381 poses, 365 targets): AR_MSSD 0.010,
+/// AR_MSPD 0.142, ADD(-S) 0.016; mean mask IoU 0.676 against 0.592 for the box as the mask;
+/// median correspondence error 47.2 mm (the model centre as every prediction: 50.2 mm).
+const GT_AR_MSPD_FLOOR: f64 = 0.10;
 /// With the built-in detector's boxes (206 detections, 68 on an instance of their object):
-/// AR_MSPD 0.003, mean mask IoU 0.734 against 0.495 for the box.
-const BUILTIN_AR_MSPD_FLOOR: f64 = 0.001;
+/// AR_MSPD 0.016, mean mask IoU 0.749 against 0.495 for the box.
+const BUILTIN_AR_MSPD_FLOOR: f64 = 0.008;
 /// How far CENet's real-image masks must beat the box taken as the mask (mean IoU).
 const MASK_OVER_BOX: f64 = 0.05;
 
@@ -159,8 +159,21 @@ impl CropFigures {
     }
 }
 
-/// The floors of one kind of boxes.
-fn check((rep, crops): (dpod_eval::EvalReport, CropFigures), ar_mspd_floor: f64) {
+/// The floors of one kind of boxes; with `beat_centre`, CENet's coordinates must also be closer
+/// to the truth than the model centre is (they carry more than the object's extent).
+fn check(
+    (rep, crops): (dpod_eval::EvalReport, CropFigures),
+    ar_mspd_floor: f64,
+    beat_centre: bool,
+) {
+    if beat_centre {
+        assert!(
+            crops.corr_err_mm < crops.centre_err_mm,
+            "median correspondence error {} mm, not below the model centre's {} mm",
+            crops.corr_err_mm,
+            crops.centre_err_mm
+        );
+    }
     assert!(
         rep.ar_mspd >= ar_mspd_floor,
         "AR_MSPD {} below {ar_mspd_floor}",
@@ -177,13 +190,13 @@ fn check((rep, crops): (dpod_eval::EvalReport, CropFigures), ar_mspd_floor: f64)
 #[test]
 fn ground_truth_boxes() {
     if let Some(r) = estimate_and_evaluate(false) {
-        check(r, GT_AR_MSPD_FLOOR);
+        check(r, GT_AR_MSPD_FLOOR, true);
     }
 }
 
 #[test]
 fn builtin_detector_boxes() {
     if let Some(r) = estimate_and_evaluate(true) {
-        check(r, BUILTIN_AR_MSPD_FLOOR);
+        check(r, BUILTIN_AR_MSPD_FLOOR, false);
     }
 }
