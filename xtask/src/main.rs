@@ -6,6 +6,8 @@
 //! - `test`: `setup`, then every test of the workspace.
 //! - `bench`: `setup`, then the benchmarks (`cargo bench --workspace`), extra arguments passed on.
 //! - `demo`: `setup`, then `dpod demo` (release build) on the bundled demo object and model.
+//! - `fuzz`: the fuzz harness of `crates/fuzz` (release build; `cargo xtask fuzz --help`), e.g.
+//!   `cargo xtask fuzz --inputs 1000000 --jobs 2`.
 //! - `train-demo`: regenerates the demo object (`assets/demo/models`) and retrains its CENet
 //!   in two stages (`assets/demo/cenet/train.json`, then `finetune.json` from its result),
 //!   copying the model, logs, curves and validation metrics into `assets/demo/cenet/`, then the
@@ -229,11 +231,22 @@ fn main() -> ExitCode {
                 .args(["run", "--release", "--package", "dpod", "--", "demo"])
                 .args(&args[1..]))
         }),
+        // The fuzz harness needs no GPU; release build, so that a long run reaches millions.
+        Some("fuzz") => run(cargo()
+            .args([
+                "run",
+                "--release",
+                "--quiet",
+                "--package",
+                "dpod-fuzz",
+                "--",
+            ])
+            .args(&args[1..])),
         Some("train-demo") => setup().and_then(|_| train_demo(&args[1..])),
         Some("train-lmo") => setup().and_then(|_| train_lmo(&args[1..])),
         _ => Err(
             "usage: cargo xtask setup | test [cargo test args] | bench [cargo bench args] \
-                  | demo [dpod demo args] | train-demo [dpod train args] \
+                  | demo [dpod demo args] | fuzz [dpod-fuzz args] | train-demo [dpod train args] \
                   | train-lmo [dpod train args]"
                 .into(),
         ),

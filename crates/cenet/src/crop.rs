@@ -10,6 +10,18 @@ use crate::CenetError;
 pub const IMAGENET_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
 pub const IMAGENET_STD: [f32; 3] = [0.229, 0.224, 0.225];
 
+/// Largest magnitude of a box coordinate [`CropTransform::square`] accepts (px): far beyond
+/// any image, and small enough that crop ↔ image arithmetic keeps sub-pixel precision.
+pub const MAX_BOX_COORDINATE: f64 = 1e9;
+
+/// Largest crop side (pixels) a transform may ask for.
+pub const MAX_CROP_SIZE: usize = 4096;
+
+/// Most sub-samples per crop pixel and axis in [`crop_rgb`]: beyond 16 image pixels per crop
+/// pixel the `16 × 16` grid still averages the footprint, and the cost per crop stays bounded
+/// however large the box (a 1e12 px box would otherwise ask for 1e20 samples per pixel).
+pub const MAX_SUBSAMPLES: usize = 16;
+
 /// A detection box in image pixels, BOP style: `[x, y, w, h]` with the box spanning
 /// `x ..= x + w` and `y ..= y + h` in pixel-centre coordinates.
 pub type CropBox = [f64; 4];
@@ -27,10 +39,21 @@ pub struct CropTransform {
 
 impl CropTransform {
     /// The square crop of `size`² pixels centred on `bbox`, side `max(w, h)` (at least one
-    /// pixel), optionally enlarged by `margin` (1.0 = none).
+    /// pixel), optionally enlarged by `margin` (1.0 = none). Errors on a non-finite or
+    /// negative box, a box coordinate beyond ±[`MAX_BOX_COORDINATE`] px, a margin that is not
+    /// in `(0, 1e3]`, or a size of 0 or above [`MAX_CROP_SIZE`]. A zero-size box gives a
+    /// one-pixel crop; a box partly or wholly outside the image is fine (see [`crop_rgb`]).
     pub fn square(bbox: &CropBox, size: usize, margin: f64) -> Result<Self, CenetError> {
         let [x, y, w, h] = *bbox;
-        if !bbox.iter().all(|v| v.is_finite()) || w < 0.0 || h < 0.0 || size == 0 || margin <= 0.0 {
+        if !bbox
+            .iter()
+            .all(|v| v.is_finite() && v.abs() <= MAX_BOX_COORDINATE)
+            || w < 0.0
+            || h < 0.0
+            || size == 0
+            || size > MAX_CROP_SIZE
+            || !(margin > 0.0 && margin <= 1e3)
+        {
             return Err(CenetError::BadBox(*bbox));
         }
         let side = (w.max(h) + 1.0) * margin;
@@ -42,6 +65,30 @@ impl CropTransform {
             offset,
             size,
         })
+    }
+
+    /// Checks a transform built by hand (its fields are public): finite, positive scale,
+    /// offset and extent within ±[`MAX_BOX_COORDINATE`] (a little more for the margin), size
+    /// in `1..=MAX_CROP_SIZE`.
+    pub fn check(&self) -> Result<(), CenetError> {
+        let lim = 2e3 * MAX_BOX_COORDINATE;
+        let side = self.scale * self.size as f64;
+        let ok = self.scale.is_finite()
+            && self.scale > 0.0
+            && self.offset.is_finite()
+            && self.offset.abs().max_element() <= lim
+            && side <= lim
+            && (1..=MAX_CROP_SIZE).contains(&self.size);
+        if ok {
+            Ok(())
+        } else {
+            Err(CenetError::BadBox([
+                self.offset.x,
+                self.offset.y,
+                side,
+                side,
+            ]))
+        }
     }
 
     /// Image coordinates of crop coordinates.
@@ -89,7 +136,10 @@ fn sample_rgb(rgb: &[u8], width: usize, height: usize, p: DVec2) -> [f32; 3] {
 
 /// The network input of one RGB crop: planar `3 × size × size`, ImageNet-normalised
 /// (`(x / 255 − mean) / std`), black outside the image. Downscaling averages the bilinear
-/// samples of a `k × k` grid per crop pixel, `k = ceil(scale)`, to avoid aliasing.
+/// samples of a `k × k` grid per crop pixel, `k = min(ceil(scale), MAX_SUBSAMPLES)`, to
+/// avoid aliasing. The crop is clamped against the image first: crop pixels whose footprint
+/// misses the image are black without sampling, so the cost is at most `size² · k²` samples
+/// and a box far outside the image costs `size²`.
 pub fn crop_rgb(
     rgb: &[u8],
     width: usize,
@@ -104,11 +154,26 @@ pub fn crop_rgb(
             expected: width * height * 3,
         });
     }
+    t.check()?;
     let n = t.size;
-    let k = t.scale.ceil().max(1.0) as usize;
+    let k = (t.scale.ceil().max(1.0) as usize).min(MAX_SUBSAMPLES);
+    let black: [f32; 3] = std::array::from_fn(|c| -IMAGENET_MEAN[c] / IMAGENET_STD[c]);
     let mut out = vec![0.0f32; 3 * n * n];
-    for j in 0..n {
-        for i in 0..n {
+    for (c, plane) in out.chunks_exact_mut(n * n).enumerate() {
+        plane.fill(black[c]);
+    }
+    // Crop pixels whose footprint (± half a crop pixel, + one image pixel of bilinear
+    // support) misses the image: the range of i (or j) that can touch 0..width (0..height).
+    let span = |len: usize, off: f64| -> (usize, usize) {
+        let lo = ((-1.0 - off) / t.scale - 0.5).floor();
+        let hi = ((len as f64 - off) / t.scale + 0.5).ceil();
+        let clamp = |v: f64| v.clamp(0.0, n as f64) as usize;
+        (clamp(lo), clamp(hi + 1.0))
+    };
+    let (i0, i1) = span(width, t.offset.x);
+    let (j0, j1) = span(height, t.offset.y);
+    for j in j0..j1 {
+        for i in i0..i1 {
             let mut acc = [0.0f32; 3];
             for sj in 0..k {
                 for si in 0..k {
@@ -186,6 +251,72 @@ mod tests {
         let black = (0.0 - IMAGENET_MEAN[0]) / IMAGENET_STD[0];
         assert!((out[0] - black).abs() < 1e-5);
         assert!(crop_rgb(&rgb[1..], w, h, &t).is_err());
+    }
+
+    /// Issue 18: boxes far outside the image, huge, NaN or empty end quickly with an error or
+    /// a clamped crop.
+    #[test]
+    fn hostile_boxes_end_quickly() {
+        let (w, h) = (640usize, 480usize);
+        let rgb = vec![100u8; w * h * 3];
+        let black: Vec<f32> = (0..3)
+            .map(|c| -IMAGENET_MEAN[c] / IMAGENET_STD[c])
+            .collect();
+        let t0 = std::time::Instant::now();
+        for bbox in [
+            [1e12, 1e12, 50.0, 50.0],
+            [0.0, 0.0, 1e12, 1e12],
+            [-1e12, -1e12, 1e12, 1e12],
+            [f64::NAN, 0.0, 10.0, 10.0],
+            [0.0, 0.0, f64::INFINITY, 10.0],
+            [0.0, 0.0, f64::MAX, f64::MAX],
+            [1e300, -1e300, 1e300, 1e300],
+            [0.0, 0.0, -1.0, 5.0],
+        ] {
+            assert!(CropTransform::square(&bbox, 128, 1.0).is_err(), "{bbox:?}");
+        }
+        assert!(CropTransform::square(&[0.0, 0.0, 10.0, 10.0], 128, f64::NAN).is_err());
+        assert!(CropTransform::square(&[0.0, 0.0, 10.0, 10.0], 128, f64::INFINITY).is_err());
+        assert!(CropTransform::square(&[0.0, 0.0, 10.0, 10.0], usize::MAX, 1.0).is_err());
+        // Entirely outside the image (but in range): black, quickly.
+        for bbox in [
+            [1e8, 1e8, 50.0, 50.0],
+            [-5e8, 200.0, 100.0, 100.0],
+            [700.0, 0.0, 30.0, 30.0],
+        ] {
+            let t = CropTransform::square(&bbox, 128, 1.0).unwrap();
+            let out = crop_rgb(&rgb, w, h, &t).unwrap();
+            assert!(out
+                .chunks_exact(128 * 128)
+                .zip(&black)
+                .all(|(p, b)| p.iter().all(|v| v == b)));
+            // No depth pixel in the crop: an error, not a crop of made-up values.
+            assert!(crate::prepare_depth_crop(&vec![500.0; w * h], w, h, &t, 5).is_err());
+        }
+        // Huge boxes (up to 1e9 px), zero-size boxes: finite crops, bounded cost.
+        for bbox in [
+            [0.0, 0.0, 1e9, 1e9],
+            [-5e8, -5e8, 1e9, 1e9],
+            [100.0, 100.0, 0.0, 0.0],
+            [-1e9, 0.0, 0.0, 0.0],
+            [0.0, 0.0, 1e5, 3.0],
+        ] {
+            let t = CropTransform::square(&bbox, 128, 1.2).unwrap();
+            let out = crop_rgb(&rgb, w, h, &t).unwrap();
+            assert!(out.iter().all(|v| v.is_finite()), "{bbox:?}");
+        }
+        // A hand-made transform with a bad field is refused.
+        let mut t = CropTransform::square(&[0.0, 0.0, 10.0, 10.0], 16, 1.0).unwrap();
+        t.scale = f64::NAN;
+        assert!(crop_rgb(&rgb, w, h, &t).is_err());
+        t.scale = 1.0;
+        t.size = usize::MAX / 4;
+        assert!(crop_rgb(&rgb, w, h, &t).is_err());
+        assert!(crate::prepare_depth_crop(&vec![500.0; w * h], w, h, &t, 5).is_err());
+        t.size = 16;
+        t.offset = DVec2::new(f64::INFINITY, 0.0);
+        assert!(crop_rgb(&rgb, w, h, &t).is_err());
+        assert!(t0.elapsed().as_secs_f64() < 5.0, "{:?}", t0.elapsed());
     }
 
     #[test]

@@ -99,6 +99,7 @@ pub fn prepare_depth_crop(
             expected: width * height,
         });
     }
+    transform.check()?;
     let n = transform.size;
     let mut crop = vec![0.0f32; n * n];
     for j in 0..n {

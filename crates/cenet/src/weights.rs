@@ -169,15 +169,23 @@ impl CenetWeights {
 
     /// Loads a file written by [`CenetWeights::save`] (config from its metadata).
     pub fn load(path: impl AsRef<Path>) -> Result<Self, NetError> {
-        let (meta, tensors) = read_file(path.as_ref())?;
+        let path = path.as_ref();
+        let bytes = read_bytes(path)?;
+        Self::load_from_bytes(&bytes, path)
+    }
+
+    /// [`CenetWeights::load`] from the bytes of the file; `path` names it in errors.
+    pub fn load_from_bytes(bytes: &[u8], path: impl AsRef<Path>) -> Result<Self, NetError> {
+        let path = path.as_ref();
+        let (meta, tensors) = parse_bytes(bytes, path)?;
         let json = meta.get(CONFIG_METADATA_KEY).ok_or_else(|| {
             NetError::Weights(format!(
                 "{}: no {CONFIG_METADATA_KEY:?} in __metadata__",
-                path.as_ref().display()
+                path.display()
             ))
         })?;
-        let config = CenetConfig::from_json(json)?;
-        Self::from_tensors(&config, tensors, path.as_ref())
+        let config = CenetConfig::from_json(json).map_err(|e| with_path(path, e))?;
+        Self::from_tensors(&config, tensors, path)
     }
 
     /// Loads a file holding exactly the tensors of `config` (its metadata is ignored).
@@ -194,7 +202,7 @@ impl CenetWeights {
         mut tensors: BTreeMap<String, (Vec<usize>, Vec<f32>)>,
         path: &Path,
     ) -> Result<Self, NetError> {
-        config.validate()?;
+        config.validate().map_err(|e| with_path(path, e))?;
         let layout = Layout::new(config);
         let mut out = BTreeMap::new();
         for (name, shape, _) in layout.params(config.norm) {
@@ -202,6 +210,7 @@ impl CenetWeights {
                 NetError::Weights(format!("{}: missing tensor {name:?}", path.display()))
             })?;
             check_shape(path, &name, &s, &shape)?;
+            check_finite(path, &name, &d)?;
             out.insert(name, (s, d));
         }
         if let Some(extra) = tensors.keys().find(|k| !k.ends_with("num_batches_tracked")) {
@@ -233,6 +242,7 @@ impl CenetWeights {
                 NetError::Weights(format!("{}: missing tensor {name:?}", path.display()))
             })?;
             check_shape(path, name, &s, shape)?;
+            check_finite(path, name, &d)?;
             *data = d;
             n += 1;
         }
@@ -266,13 +276,40 @@ fn check_shape(path: &Path, name: &str, got: &[usize], want: &[usize]) -> Result
     Ok(())
 }
 
+/// Puts the file name in front of a config error.
+fn with_path(path: &Path, e: NetError) -> NetError {
+    match e {
+        NetError::Config(m) => NetError::Config(format!("{}: {m}", path.display())),
+        other => other,
+    }
+}
+
+/// Refuses NaN / infinite weights (they made every prediction empty: 0 poses, exit 0).
+fn check_finite(path: &Path, name: &str, data: &[f32]) -> Result<(), NetError> {
+    if let Some(i) = data.iter().position(|v| !v.is_finite()) {
+        return Err(NetError::Weights(format!(
+            "{}: tensor {name:?} has a non-finite value {} at index {i}",
+            path.display(),
+            data[i]
+        )));
+    }
+    Ok(())
+}
+
 type Tensors = BTreeMap<String, (Vec<usize>, Vec<f32>)>;
 
+fn read_bytes(path: &Path) -> Result<Vec<u8>, NetError> {
+    std::fs::read(path).map_err(|e| NetError::Weights(format!("{}: {e}", path.display())))
+}
+
 fn read_file(path: &Path) -> Result<(HashMap<String, String>, Tensors), NetError> {
+    parse_bytes(&read_bytes(path)?, path)
+}
+
+fn parse_bytes(bytes: &[u8], path: &Path) -> Result<(HashMap<String, String>, Tensors), NetError> {
     let io = |e: String| NetError::Weights(format!("{}: {e}", path.display()));
-    let bytes = std::fs::read(path).map_err(|e| io(e.to_string()))?;
-    let (_, meta) = SafeTensors::read_metadata(&bytes).map_err(|e| io(e.to_string()))?;
-    let st = SafeTensors::deserialize(&bytes).map_err(|e| io(e.to_string()))?;
+    let (_, meta) = SafeTensors::read_metadata(bytes).map_err(|e| io(e.to_string()))?;
+    let st = SafeTensors::deserialize(bytes).map_err(|e| io(e.to_string()))?;
     let mut tensors = BTreeMap::new();
     for (name, view) in st.tensors() {
         let data = match view.dtype() {

@@ -293,3 +293,33 @@ fn bf16_files_load_within_half_a_unit_of_the_f32_weights() {
     back.save(&p32).unwrap();
     assert_eq!(CenetWeights::load(&p32).unwrap().tensors, back.tensors);
 }
+
+#[test]
+fn non_finite_weights_are_refused_naming_file_and_tensor() {
+    // NaN weights made every prediction empty: 0 poses with exit 0.
+    let cfg = CenetConfig::small(EncoderKind::MobilenetV2, 0.25, 64, 16);
+    let mut w = CenetWeights::init(&cfg, 3, InitMode::Kaiming).unwrap();
+    let name = w.tensors.keys().next().unwrap().clone();
+    w.tensors.get_mut(&name).unwrap().1[2] = f32::NAN;
+    let p = tmp("nan.safetensors");
+    w.save(&p).unwrap();
+    let e = CenetWeights::load(&p).unwrap_err().to_string();
+    assert!(
+        e.contains("nan.safetensors")
+            && e.contains(&format!("{name:?}"))
+            && e.contains("non-finite value NaN at index 2"),
+        "{e}"
+    );
+    w.tensors.get_mut(&name).unwrap().1[2] = f32::INFINITY;
+    let p = tmp("inf.safetensors");
+    w.save_as(&p, Storage::Bf16).unwrap();
+    let e = CenetWeights::load(&p).unwrap_err().to_string();
+    assert!(
+        e.contains("inf.safetensors") && e.contains("inf at index 2"),
+        "{e}"
+    );
+    let e = CenetWeights::load_with_config(&p, &cfg)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains(&format!("{name:?}")), "{e}");
+}

@@ -121,10 +121,108 @@ fn positive(c: &Ctx, v: f64, key: &str) -> Result<f64, DataError> {
     }
 }
 
+fn finite(c: &Ctx, v: f64, key: &str) -> Result<f64, DataError> {
+    if v.is_finite() {
+        Ok(v)
+    } else {
+        Err(c.err(key, format!("must be finite, got {v}")))
+    }
+}
+
+fn positive_u32(c: &Ctx, v: u32, key: &str) -> Result<u32, DataError> {
+    if v > 0 {
+        Ok(v)
+    } else {
+        Err(c.err(key, "must be positive, got 0"))
+    }
+}
+
+fn fmt_values<T: std::fmt::Display>(v: &[T]) -> String {
+    let s: Vec<String> = v.iter().map(|x| format!("{x}")).collect();
+    format!("[{}]", s.join(", "))
+}
+
+/// Largest `|RᵀR − I|` entry a rotation read from a file may have. The LM-O ground truth
+/// (and results files derived from it) has rotations up to 9.4e-3 from orthonormal, so the
+/// bound sits above that; a scaled rotation such as `1.05 R` (1.1e-1) is far outside.
+pub const ROTATION_TOLERANCE: f64 = 1.5e-2;
+
+/// `(max |RᵀR − I| entry, det R)` of a row-major 3x3 matrix (NaN if any entry is NaN).
+pub fn rotation_defect(r: &[f64; 9]) -> (f64, f64) {
+    let mut worst = 0.0f64;
+    for i in 0..3 {
+        for j in 0..3 {
+            let d: f64 = (0..3).map(|k| r[3 * k + i] * r[3 * k + j]).sum();
+            let e = (d - if i == j { 1.0 } else { 0.0 }).abs();
+            worst = if e.is_nan() || worst.is_nan() {
+                f64::NAN
+            } else {
+                worst.max(e)
+            };
+        }
+    }
+    let det = r[0] * (r[4] * r[8] - r[5] * r[7]) - r[1] * (r[3] * r[8] - r[5] * r[6])
+        + r[2] * (r[3] * r[7] - r[4] * r[6]);
+    (worst, det)
+}
+
+/// Whether `r` (row-major) is a rotation within [`ROTATION_TOLERANCE`]: finite,
+/// `max |RᵀR − I| < tol` and `det R > 0`.
+pub fn is_rotation(r: &[f64; 9]) -> bool {
+    let (defect, det) = rotation_defect(r);
+    r.iter().all(|v| v.is_finite()) && defect < ROTATION_TOLERANCE && det > 0.0
+}
+
+fn rotation(c: &Ctx, r: [f64; 9], key: &str) -> Result<[f64; 9], DataError> {
+    if is_rotation(&r) {
+        return Ok(r);
+    }
+    let (defect, det) = rotation_defect(&r);
+    Err(c.err(
+        key,
+        format!(
+            "not a rotation matrix (max |RᵀR − I| = {defect:.3e}, det = {det:.6}): {}",
+            fmt_values(&r)
+        ),
+    ))
+}
+
+fn finite_vec<const N: usize>(c: &Ctx, v: [f64; N], key: &str) -> Result<[f64; N], DataError> {
+    if v.iter().all(|x| x.is_finite()) {
+        Ok(v)
+    } else {
+        Err(c.err(key, format!("must be finite, got {}", fmt_values(&v))))
+    }
+}
+
+/// Checks a row-major intrinsic matrix: finite, `fx > 0`, `fy > 0`, bottom row `[0, 0, 1]`,
+/// `K[1][0] = 0`.
+fn intrinsics(c: &Ctx, k: [f64; 9], key: &str) -> Result<[f64; 9], DataError> {
+    let bad = |why: &str| {
+        Err(c.err(
+            key,
+            format!("invalid camera matrix ({why}): {}", fmt_values(&k)),
+        ))
+    };
+    if k.iter().any(|v| !v.is_finite()) {
+        return bad("non-finite value");
+    }
+    if k[0] <= 0.0 {
+        return bad(&format!("fx = K[0][0] = {} must be positive", k[0]));
+    }
+    if k[4] <= 0.0 {
+        return bad(&format!("fy = K[1][1] = {} must be positive", k[4]));
+    }
+    if k[3] != 0.0 || k[6] != 0.0 || k[7] != 0.0 || (k[8] - 1.0).abs() > 1e-9 {
+        return bad("expected [[fx, s, cx], [0, fy, cy], [0, 0, 1]]");
+    }
+    Ok(k)
+}
+
 fn camera_from(v: &Value, c: &Ctx) -> Result<CameraInfo, DataError> {
     let m = c.object(v, "")?;
-    let f = |name: &str| c.f64(c.field(m, name, "")?, name);
-    let u = |name: &str| c.u32(c.field(m, name, "")?, name);
+    let f = |name: &str| finite(c, c.f64(c.field(m, name, "")?, name)?, name);
+    let u = |name: &str| positive_u32(c, c.u32(c.field(m, name, "")?, name)?, name);
     Ok(CameraInfo {
         cx: f("cx")?,
         cy: f("cy")?,
@@ -165,16 +263,27 @@ fn scene_camera_from(v: &Value, c: &Ctx) -> Result<SceneCameras, DataError> {
     per_image(v, c, |e, key| {
         let m = c.object(e, key)?;
         let opt9 = match m.get("cam_R_w2c") {
-            Some(x) => Some(c.f64_array::<9>(x, &join(key, "cam_R_w2c"))?),
+            Some(x) => {
+                let k = join(key, "cam_R_w2c");
+                Some(rotation(c, c.f64_array::<9>(x, &k)?, &k)?)
+            }
             None => None,
         };
         let opt3 = match m.get("cam_t_w2c") {
-            Some(x) => Some(c.f64_array::<3>(x, &join(key, "cam_t_w2c"))?),
+            Some(x) => {
+                let k = join(key, "cam_t_w2c");
+                Some(finite_vec(c, c.f64_array::<3>(x, &k)?, &k)?)
+            }
             None => None,
         };
         let ds_key = join(key, "depth_scale");
+        let k_key = join(key, "cam_K");
         Ok(SceneCamera {
-            cam_k: c.f64_array::<9>(c.field(m, "cam_K", key)?, &join(key, "cam_K"))?,
+            cam_k: intrinsics(
+                c,
+                c.f64_array::<9>(c.field(m, "cam_K", key)?, &k_key)?,
+                &k_key,
+            )?,
             depth_scale: positive(c, c.f64(c.field(m, "depth_scale", key)?, &ds_key)?, &ds_key)?,
             cam_r_w2c: opt9,
             cam_t_w2c: opt3,
@@ -211,9 +320,19 @@ fn per_instance<T>(
 
 fn scene_gt_from(v: &Value, c: &Ctx) -> Result<SceneGt, DataError> {
     per_instance(v, c, |m, key| {
+        let rk = join(key, "cam_R_m2c");
+        let tk = join(key, "cam_t_m2c");
         Ok(GtPose {
-            cam_r_m2c: c.f64_array::<9>(c.field(m, "cam_R_m2c", key)?, &join(key, "cam_R_m2c"))?,
-            cam_t_m2c: c.f64_array::<3>(c.field(m, "cam_t_m2c", key)?, &join(key, "cam_t_m2c"))?,
+            cam_r_m2c: rotation(
+                c,
+                c.f64_array::<9>(c.field(m, "cam_R_m2c", key)?, &rk)?,
+                &rk,
+            )?,
+            cam_t_m2c: finite_vec(
+                c,
+                c.f64_array::<3>(c.field(m, "cam_t_m2c", key)?, &tk)?,
+                &tk,
+            )?,
             obj_id: c.u32(c.field(m, "obj_id", key)?, &join(key, "obj_id"))?,
         })
     })
@@ -229,20 +348,45 @@ pub fn load_scene_gt(path: &Path) -> Result<SceneGt, DataError> {
     scene_gt_from(&read_json(path)?, &Ctx { path })
 }
 
+/// A box `[x, y, w, h]` with `w, h >= 0`, or BOP's `[-1, -1, -1, -1]` (invisible).
+fn gt_box(c: &Ctx, b: [i32; 4], key: &str) -> Result<[i32; 4], DataError> {
+    if b == [-1; 4] || (b[2] >= 0 && b[3] >= 0) {
+        Ok(b)
+    } else {
+        Err(c.err(
+            key,
+            format!(
+                "box [x, y, w, h] must have a non-negative width and height (or be [-1, -1, -1, -1]), got {}",
+                fmt_values(&b)
+            ),
+        ))
+    }
+}
+
 fn scene_gt_info_from(v: &Value, c: &Ctx) -> Result<SceneGtInfo, DataError> {
     per_instance(v, c, |m, key| {
         let count = |name: &str| {
             c.int(c.field(m, name, key)?, &join(key, name), 0, i64::MAX)
                 .map(|x| x as u64)
         };
+        let bbox = |name: &str| {
+            let k = join(key, name);
+            gt_box(c, c.i32_array::<4>(c.field(m, name, key)?, &k)?, &k)
+        };
+        let vk = join(key, "visib_fract");
+        let visib_fract = c.f64(c.field(m, "visib_fract", key)?, &vk)?;
+        // Up to 1 % over 1 is tolerated: renderers that count the full silhouette in a pass of
+        // its own (as dpod did before clamping) can count a few more visible pixels than it.
+        if !(visib_fract.is_finite() && (0.0..=1.01).contains(&visib_fract)) {
+            return Err(c.err(&vk, format!("must be in [0, 1], got {visib_fract}")));
+        }
         Ok(GtInfo {
-            bbox_obj: c.i32_array::<4>(c.field(m, "bbox_obj", key)?, &join(key, "bbox_obj"))?,
-            bbox_visib: c
-                .i32_array::<4>(c.field(m, "bbox_visib", key)?, &join(key, "bbox_visib"))?,
+            bbox_obj: bbox("bbox_obj")?,
+            bbox_visib: bbox("bbox_visib")?,
             px_count_all: count("px_count_all")?,
             px_count_valid: count("px_count_valid")?,
             px_count_visib: count("px_count_visib")?,
-            visib_fract: c.f64(c.field(m, "visib_fract", key)?, &join(key, "visib_fract"))?,
+            visib_fract,
         })
     })
 }

@@ -13,11 +13,11 @@ mod json;
 
 pub use atomic::write_atomic;
 pub use bop::{
-    load_camera, load_scene_camera, load_scene_gt, load_scene_gt_info, load_test_targets,
-    parse_camera, parse_scene_camera, parse_scene_gt, parse_scene_gt_info, parse_test_targets,
-    to_json_string, write_camera, write_scene_camera, write_scene_gt, write_scene_gt_info,
-    write_test_targets, CameraInfo, GtInfo, GtPose, SceneCamera, SceneCameras, SceneGt,
-    SceneGtInfo, TestTarget,
+    is_rotation, load_camera, load_scene_camera, load_scene_gt, load_scene_gt_info,
+    load_test_targets, parse_camera, parse_scene_camera, parse_scene_gt, parse_scene_gt_info,
+    parse_test_targets, rotation_defect, to_json_string, write_camera, write_scene_camera,
+    write_scene_gt, write_scene_gt_info, write_test_targets, CameraInfo, GtInfo, GtPose,
+    SceneCamera, SceneCameras, SceneGt, SceneGtInfo, TestTarget, ROTATION_TOLERANCE,
 };
 pub use dataset::{BopDataset, Scene};
 pub use error::DataError;

@@ -5,8 +5,9 @@ mod common;
 use std::path::Path;
 
 use dpod_data::{
-    expect_size, load_depth_mm, load_gray16, load_mask, load_rgb, save_depth_png_mm,
-    save_gray16_png, save_mask_png, save_rgb_png, DataError, DepthImage, RgbImage,
+    expect_size, load_depth_mm, load_depth_mm_sized, load_gray16, load_mask, load_rgb,
+    load_rgb_sized, save_depth_png_mm, save_gray16_png, save_mask_png, save_rgb_png, DataError,
+    DepthImage, RgbImage,
 };
 
 #[test]
@@ -148,5 +149,26 @@ fn errors_name_the_file() {
         "{e}"
     );
     assert!(expect_size(Path::new("x.png"), (1, 2), (1, 2)).is_ok());
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn wrong_sizes_name_the_file() {
+    let dir = common::temp_dir("sizes");
+    let p = dir.join("000003.png");
+    save_gray16_png(&p, 4, 2, &[1; 8]).expect("save");
+    let e = load_depth_mm_sized(&p, 1.0, 640, 480).expect_err("wrong size");
+    let s = e.to_string();
+    assert!(
+        s.contains("000003.png") && s.contains("4x2") && s.contains("640x480"),
+        "{s}"
+    );
+    let e = load_rgb_sized(&p, 640, 480).expect_err("wrong size");
+    assert!(e.to_string().contains("000003.png"), "{e}");
+    let e = load_depth_mm(&p, f64::NAN).expect_err("bad scale");
+    assert!(
+        e.to_string().contains("000003.png") && e.to_string().contains("NaN"),
+        "{e}"
+    );
     let _ = std::fs::remove_dir_all(dir);
 }

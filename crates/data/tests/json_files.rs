@@ -315,3 +315,76 @@ fn missing_file_is_io_error() {
         other => panic!("{other:?}"),
     }
 }
+
+#[test]
+fn invalid_values_are_refused_naming_file_key_and_value() {
+    // Camera matrices: an all-zero or negative-focal K gave "0 poses" with exit 0.
+    let cam = |k: &str| format!(r#"{{"4":{{"cam_K":{k},"depth_scale":1}}}}"#);
+    let s = err_text(parse_scene_camera(&cam("[0,0,0,0,0,0,0,0,0]"), f()));
+    assert!(
+        s.contains("\"4\".cam_K") && s.contains("fx = K[0][0] = 0 must be positive"),
+        "{s}"
+    );
+    let s = err_text(parse_scene_camera(
+        &cam("[500,0,320,0,-500,240,0,0,1]"),
+        f(),
+    ));
+    assert!(s.contains("cam_K") && s.contains("-500"), "{s}");
+    let s = err_text(parse_scene_camera(&cam("[500,0,320,0,500,240,0,0,0]"), f()));
+    assert!(s.contains("cam_K") && s.contains("[0, 0, 1]"), "{s}");
+    let s = err_text(parse_scene_camera(&cam("[500,0,320,0,500,240,1,0,1]"), f()));
+    assert!(s.contains("cam_K"), "{s}");
+    let s = err_text(parse_scene_camera(
+        r#"{"4":{"cam_K":[500,0,320,0,500,240,0,0,1],"depth_scale":-0.1}}"#,
+        f(),
+    ));
+    assert!(s.contains("\"4\".depth_scale") && s.contains("-0.1"), "{s}");
+    let s = err_text(parse_scene_camera(
+        r#"{"4":{"cam_K":[500,0,320,0,500,240,0,0,1],"depth_scale":1,"cam_R_w2c":[2,0,0,0,1,0,0,0,1]}}"#,
+        f(),
+    ));
+    assert!(
+        s.contains("\"4\".cam_R_w2c") && s.contains("not a rotation"),
+        "{s}"
+    );
+    let s = err_text(parse_camera(
+        r#"{"cx":1,"cy":1,"fx":-3,"fy":1,"width":640,"height":480,"depth_scale":1}"#,
+        f(),
+    ));
+    assert!(s.contains("fx") && s.contains("-3"), "{s}");
+    let s = err_text(parse_camera(
+        r#"{"cx":1,"cy":1,"fx":3,"fy":1,"width":0,"height":480,"depth_scale":1}"#,
+        f(),
+    ));
+    assert!(s.contains("width") && s.contains("positive"), "{s}");
+
+    // Ground-truth rotations: 1.05 R is not a rotation; nor is a reflection.
+    let s = err_text(parse_scene_gt(
+        r#"{"3":[{"cam_R_m2c":[1.05,0,0,0,1.05,0,0,0,1.05],"cam_t_m2c":[0,0,1],"obj_id":1}]}"#,
+        f(),
+    ));
+    assert!(
+        s.contains("\"3\"[0].cam_R_m2c") && s.contains("not a rotation") && s.contains("1.05"),
+        "{s}"
+    );
+    let s = err_text(parse_scene_gt(
+        r#"{"3":[{"cam_R_m2c":[-1,0,0,0,1,0,0,0,1],"cam_t_m2c":[0,0,1],"obj_id":1}]}"#,
+        f(),
+    ));
+    assert!(s.contains("det = -1"), "{s}");
+
+    // Boxes: negative sizes are refused, BOP's [-1, -1, -1, -1] (invisible) is not.
+    let info = |b: &str, fract: &str| {
+        format!(
+            r#"{{"1":[{{"bbox_obj":{b},"bbox_visib":[-1,-1,-1,-1],"px_count_all":1,"px_count_valid":1,"px_count_visib":0,"visib_fract":{fract}}}]}}"#
+        )
+    };
+    let s = err_text(parse_scene_gt_info(&info("[1,2,-3,4]", "0"), f()));
+    assert!(
+        s.contains("\"1\"[0].bbox_obj") && s.contains("[1, 2, -3, 4]"),
+        "{s}"
+    );
+    let s = err_text(parse_scene_gt_info(&info("[1,2,3,4]", "1.5"), f()));
+    assert!(s.contains("visib_fract") && s.contains("1.5"), "{s}");
+    assert!(parse_scene_gt_info(&info("[1,2,3,4]", "0"), f()).is_ok());
+}

@@ -224,6 +224,16 @@ impl DetectorWeights {
                     ),
                 ));
             }
+            // NaN / infinite weights made every detection vanish (0 poses, exit 0).
+            if let Some(i) = data.iter().position(|v| !v.is_finite()) {
+                return Err(DetectError::file(
+                    path,
+                    format!(
+                        "tensor {name:?} has a non-finite value {} at index {i}",
+                        data[i]
+                    ),
+                ));
+            }
             slot.1 = data;
             seen += 1;
         }
@@ -240,5 +250,43 @@ impl DetectorWeights {
 
     pub fn load(path: &Path) -> Result<Self, DetectError> {
         Ok(Self::load_with(path, &[])?.0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn non_finite_weights_are_refused_naming_file_and_tensor() {
+        let config = DetectorConfig {
+            input_width: 96,
+            input_height: 64,
+            widths: [4, 8, 8, 12, 16],
+            objects: vec![4, 2],
+            anchors: vec![
+                [6.0, 8.0],
+                [10.0, 9.0],
+                [14.0, 16.0],
+                [20.0, 22.0],
+                [30.0, 26.0],
+                [44.0, 40.0],
+            ],
+        };
+        let mut w = DetectorWeights::init(&config, 1).unwrap();
+        let name = w.tensors.keys().next().unwrap().clone();
+        w.tensors.get_mut(&name).unwrap().1[1] = f32::NAN;
+        let dir = std::env::temp_dir().join(format!("dpod-detect-nan-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("nan_detector.safetensors");
+        w.save(&p).unwrap();
+        let e = DetectorWeights::load(&p).unwrap_err().to_string();
+        assert!(
+            e.contains("nan_detector.safetensors")
+                && e.contains(&format!("{name:?}"))
+                && e.contains("non-finite value NaN at index 1"),
+            "{e}"
+        );
+        let _ = std::fs::remove_dir_all(dir);
     }
 }

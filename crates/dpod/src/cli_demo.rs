@@ -19,10 +19,10 @@ pub struct DemoArgs {
     /// Output folder: the rendered dataset, results.csv, overlay PNGs.
     #[arg(long, default_value = "demo-out")]
     out: PathBuf,
-    /// Images to render.
+    /// Images to render (1..=1000000).
     #[arg(long, default_value_t = 4)]
     images: usize,
-    /// Instances of the object per image.
+    /// Instances of the object per image (1..=128).
     #[arg(long, default_value_t = 2)]
     objects: usize,
     #[arg(long, default_value_t = 7)]
@@ -58,6 +58,18 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         "builtin" => true,
         d => anyhow::bail!("--detections must be gt or builtin, not {d:?}"),
     };
+    use crate::cli_synth::{check_count, check_dir, check_file, MAX_IMAGES};
+    check_count("--images", args.images, 1, MAX_IMAGES)?;
+    check_count(
+        "--objects",
+        args.objects,
+        1,
+        dpod::render::MAX_INSTANCES_PER_VIEW,
+    )?;
+    check_dir("--models", &args.models)?;
+    check_file("--models", &args.models.join("models_info.json"))?;
+    check_file("--networks", &args.networks)?;
+    dpod::outputs::prepare_dir("--out", &args.out)?;
     let ctx = dpod::gpu::GpuContext::shared()?;
     eprintln!(
         "demo on {}: rendering {} images of the demo object",

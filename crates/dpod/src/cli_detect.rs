@@ -38,15 +38,39 @@ pub struct DetectArgs {
 }
 
 pub fn run(args: &DetectArgs) -> Result<()> {
+    use dpod::outputs::{self, NamedPath};
+    if !(args.score.is_finite() && (0.0..=1.0).contains(&args.score)) {
+        anyhow::bail!("--score must be a number in [0, 1], not {}", args.score);
+    }
+    if args.per_object == 0 {
+        anyhow::bail!("--per-object must be at least 1, not 0");
+    }
+    let scores_path = args.out.with_extension("eval.json");
+    let outs = [
+        NamedPath::new("--out", &args.out),
+        NamedPath::new("the scores written beside --out", &scores_path),
+    ];
+    outputs::check_distinct(&outs, &[NamedPath::new("--detector", &args.detector)])?;
+    for o in &outs {
+        outputs::prepare_file(&o.what, &o.path)?;
+        outputs::remove_stale_temporaries(&o.path);
+    }
     let ds = dpod::data::BopDataset::open(&args.dataset)?;
     let ctx = dpod::gpu::GpuContext::shared()?;
     let mut det = BuiltinDetector::load(&ctx, &args.detector)?;
     det.options.score_thresholds = vec![args.score];
     det.options.max_per_class = args.per_object;
     let objects = det.detector.config().objects.clone();
-    let scene_ids = match args.scene {
-        Some(s) => vec![s],
-        None => ds.scene_ids(&args.split)?,
+    let scene_ids = {
+        let all = ds.scene_ids(&args.split)?;
+        match args.scene {
+            Some(s) if !all.contains(&s) => anyhow::bail!(
+                "--scene {s}: {} has no scene {s} (it has {all:?})",
+                ds.split_dir(&args.split).display()
+            ),
+            Some(s) => vec![s],
+            None => all,
+        }
     };
     let mut scenes = Vec::new();
     let mut all = Vec::new();
@@ -90,7 +114,7 @@ pub fn run(args: &DetectArgs) -> Result<()> {
             m.precision,
             1e3 * r.seconds_per_image
         );
-        let p = args.out.with_extension("eval.json");
+        let p = scores_path;
         dpod::data::write_atomic(&p, serde_json::to_string_pretty(&r)?.as_bytes())
             .with_context(|| format!("writing {}", p.display()))?;
         println!("scores -> {}", p.display());

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use dpod::estimate::{
-    estimate_scene, load_detections, DetectionSource, NetworksConfig, StageTimes,
+    estimate_images, load_detections, DetectionSource, NetworksConfig, StageTimes,
 };
 use dpod::pipeline::{Pipeline, Variant};
 
@@ -37,9 +37,14 @@ pub struct EstimateArgs {
     #[arg(long, default_value = "gt")]
     detections: String,
     /// Results CSV (BOP format); a JSON with the same rows and per-stage timings is written
-    /// beside it.
+    /// beside it (the same name with `.json`). While the run goes, every finished image is
+    /// recorded in `OUT.partial`, which is removed at the end.
     #[arg(long)]
     out: PathBuf,
+    /// Continue a killed run from its `OUT.partial` journal (same settings required): the
+    /// images it holds are not estimated again.
+    #[arg(long)]
+    resume: bool,
     /// Write an overlay PNG per image (estimated boxes blue, ground truth green) here; with
     /// `--refine multiview` the overlays show the poses before the multi-view refinement.
     #[arg(long)]
@@ -64,30 +69,144 @@ pub struct EstimateArgs {
     correspondence_errors: Option<PathBuf>,
 }
 
+/// The JSON written beside the results CSV `out` (`out` with the extension `.json`).
+fn json_path(out: &std::path::Path) -> PathBuf {
+    out.with_extension("json")
+}
+
+/// The settings that decide a run's results, as the journal records them: a resumed run
+/// must have the same.
+fn journal_settings(args: &EstimateArgs) -> serde_json::Value {
+    use dpod::outputs::normalized;
+    let detections = match args.detections.as_str() {
+        d @ ("gt" | "builtin") => d.to_string(),
+        f => normalized(std::path::Path::new(f)).display().to_string(),
+    };
+    serde_json::json!({
+        "dpod": env!("CARGO_PKG_VERSION"),
+        "dataset": normalized(&args.dataset).display().to_string(),
+        "split": args.split,
+        "scene": args.scene,
+        "models": normalized(&args.models).display().to_string(),
+        "variant": args.variant,
+        "detections": detections,
+        "refine": args.refine,
+        "views": args.views,
+        "sampling": args.sampling,
+        "camera_poses": args.camera_poses,
+        "correspondence_errors": args.correspondence_errors.is_some(),
+    })
+}
+
 pub fn run(args: &EstimateArgs) -> Result<()> {
+    use dpod::estimate_journal::{ImageRecord, Journal, SceneRecord};
+    use dpod::outputs::{self, NamedPath};
+    // Every option and output checked before any work.
     let variant = match args.variant.as_str() {
         "rgb" => Variant::Rgb,
         "rgb-dkabsch" => Variant::RgbDKabsch,
         "rgbd" => Variant::Rgbd,
         v => bail!("--variant must be rgb, rgbd or rgb-dkabsch, not {v:?}"),
     };
+    match args.refine.as_str() {
+        "none" | "icp" | "multiview" => {}
+        r => bail!("--refine must be none, icp or multiview, not {r:?}"),
+    }
+    let sampling = dpod::multiview::parse_sampling(&args.sampling, 0)?;
+    let camera_poses = dpod::multiview::parse_camera_poses(&args.camera_poses)?;
+    if args.refine == "multiview" && args.views == 0 {
+        bail!("--views must be at least 1, not 0");
+    }
+    let jpath = json_path(&args.out);
+    let journal_path = Journal::path_for(&args.out);
+    let mut outs = vec![
+        NamedPath::new("--out", &args.out),
+        NamedPath::new("the JSON written beside --out", &jpath),
+        NamedPath::new("the run's journal", &journal_path),
+    ];
+    if let Some(c) = &args.correspondence_errors {
+        outs.push(NamedPath::new("--correspondence-errors", c));
+    }
+    if let Some(v) = &args.vis {
+        outs.push(NamedPath::new("--vis", v));
+    }
+    let mut inputs = vec![NamedPath::new("--models", &args.models)];
+    if !matches!(args.detections.as_str(), "gt" | "builtin") {
+        inputs.push(NamedPath::new("--detections", &args.detections));
+    }
+    outputs::check_distinct(&outs, &inputs)?;
+    for o in &outs {
+        if Some(&o.path) == args.vis.as_ref() {
+            outputs::prepare_dir("--vis", &o.path)?;
+        } else {
+            outputs::prepare_file(&o.what, &o.path)?;
+            outputs::remove_stale_temporaries(&o.path);
+        }
+    }
+    let file_detections = match args.detections.as_str() {
+        "gt" | "builtin" => None,
+        f => Some(load_detections(&PathBuf::from(f))?),
+    };
+    let settings = journal_settings(args);
+    let mut journal = if journal_path.exists() {
+        if !args.resume {
+            bail!(
+                "{} holds an unfinished run of this command: continue it with --resume, or \
+                 delete it to start again",
+                journal_path.display()
+            );
+        }
+        let j = Journal::resume(&journal_path, &settings)?;
+        eprintln!(
+            "resuming: {} images already done ({})",
+            j.images.len(),
+            journal_path.display()
+        );
+        j
+    } else {
+        if args.resume {
+            eprintln!(
+                "no unfinished run at {}: starting from the beginning",
+                journal_path.display()
+            );
+        }
+        Journal::create(&journal_path, &settings)?
+    };
     let ds = dpod::data::BopDataset::open(&args.dataset)?;
     let info_path = ds.models_info_path();
     let infos = dpod::mesh::load_models_info(&info_path)
         .with_context(|| format!("reading {}", info_path.display()))?;
-    let ctx = dpod::gpu::GpuContext::shared()?;
+    let scenes = {
+        let all = ds.scene_ids(&args.split)?;
+        match args.scene {
+            Some(s) if !all.contains(&s) => bail!(
+                "--scene {s}: {} has no scene {s} (it has {:?})",
+                ds.split_dir(&args.split).display(),
+                all
+            ),
+            Some(s) => vec![s],
+            None => all,
+        }
+    };
     let nets = NetworksConfig::load(&args.models)?;
+    if args.detections == "builtin" && nets.detector.is_none() {
+        bail!(
+            "--detections builtin: {} names no \"detector\"",
+            args.models.display()
+        );
+    }
+    let ctx = dpod::gpu::GpuContext::shared()?;
     let predictor = nets.predictor(&ctx, &infos)?;
     predictor.check_variant(variant)?;
     let mut pipeline = Pipeline::new(predictor, variant);
     pipeline.crop_size = pipeline.predictor.crop_size()?;
-    let mut source = match args.detections.as_str() {
-        "gt" => DetectionSource::GroundTruth,
-        "builtin" => DetectionSource::Builtin(Box::new(
+    let mut source = match file_detections {
+        Some(d) => DetectionSource::File(d),
+        None if args.detections == "gt" => DetectionSource::GroundTruth,
+        None => DetectionSource::Builtin(Box::new(
             nets.builtin_detector(&ctx)
                 .with_context(|| format!("--detections builtin with {}", args.models.display()))?,
         )),
-        f => DetectionSource::File(load_detections(&PathBuf::from(f))?),
     };
     let icp = match args.refine.as_str() {
         "icp" => Some(dpod::icp_refine::icp_models(
@@ -95,24 +214,17 @@ pub fn run(args: &EstimateArgs) -> Result<()> {
             &infos,
             nets.networks.keys().copied(),
         )?),
-        "none" | "multiview" => None,
-        r => bail!("--refine must be none, icp or multiview, not {r:?}"),
+        _ => None,
     };
     let mut multiview = if args.refine == "multiview" {
-        if args.views == 0 {
-            bail!("--views must be at least 1");
-        }
-        Some((
-            dpod::multiview::refine_models(&ctx, &ds, &infos, nets.networks.keys().copied())?,
-            dpod::multiview::parse_sampling(&args.sampling, 0)?,
-            dpod::multiview::parse_camera_poses(&args.camera_poses)?,
-        ))
+        Some(dpod::multiview::refine_models(
+            &ctx,
+            &ds,
+            &infos,
+            nets.networks.keys().copied(),
+        )?)
     } else {
         None
-    };
-    let scenes = match args.scene {
-        Some(s) => vec![s],
-        None => ds.scene_ids(&args.split)?,
     };
     // The networks' objects on the GPU, rendered as ground truth for the overlays' NOCS panels
     // and the crop figures.
@@ -123,28 +235,40 @@ pub fn run(args: &EstimateArgs) -> Result<()> {
         let models = dpod::models::ObjectModels::load(&ds, &ids, &ctx)?;
         truth = Some(dpod::crop_quality::GroundTruthModels::new(&ctx, models)?);
     }
-    if let Some(v) = &args.vis {
-        std::fs::create_dir_all(v).with_context(|| format!("creating {}", v.display()))?;
-    }
-    let mut quality = Vec::new();
     let mut times = StageTimes::default();
-    let mut all = Vec::new();
-    for sid in scenes {
+    // The scenes and images left to do, so that the progress knows the total.
+    let mut work = Vec::new();
+    for &sid in &scenes {
+        if journal.scenes.contains_key(&sid) {
+            continue;
+        }
         let scene = dpod::data::Scene::open(&ds, &args.split, sid)?;
-        let est = estimate_scene(
+        let todo: Vec<u32> = scene
+            .image_ids()
+            .into_iter()
+            .filter(|im| !journal.images.contains_key(&(sid, *im)))
+            .collect();
+        work.push((sid, scene, todo));
+    }
+    let total: usize = work.iter().map(|w| w.2.len()).sum();
+    let mut progress = dpod::progress::Progress::new("estimate", total as u64, "images");
+    for (sid, scene, todo) in work {
+        estimate_images(
             &mut pipeline,
             &ds,
             &scene,
             sid,
+            &todo,
             &mut source,
             icp.as_ref(),
             &mut times,
             |res, image| {
-                eprint!(
-                    "\rscene {sid} image {}: {} poses",
+                progress.inc(&format!(
+                    "scene {sid} image {}: {} poses",
                     res.im_id,
                     res.poses.len()
-                );
+                ));
+                let mut quality = Vec::new();
                 if let (Some(truth), Some(_)) = (&mut truth, &args.correspondence_errors) {
                     let gts = scene
                         .gt
@@ -155,95 +279,84 @@ pub fn run(args: &EstimateArgs) -> Result<()> {
                         .with_context(|| {
                             format!("scene {sid} image {}: crop figures", res.im_id)
                         })?;
-                    quality.extend(q.into_iter().flatten().map(|q| (sid, res.im_id, q)));
+                    quality.extend(q.into_iter().flatten());
                 }
-                let Some(dir) = &args.vis else { return Ok(()) };
-                let mut img = dpod::overlay::to_image(image.width, image.height, image.rgb)
-                    .context("image buffer")?;
-                for g in scene
-                    .gt
-                    .get(&res.im_id)
-                    .map(Vec::as_slice)
-                    .unwrap_or_default()
-                {
-                    if let Some(info) = infos.get(&g.obj_id) {
-                        let pose = dpod::geometry::Pose::from_row_major(&g.cam_r_m2c, &g.cam_t_m2c);
-                        dpod::overlay::draw_box(
-                            &mut img,
-                            &image.camera,
-                            &pose,
-                            info.min,
-                            info.size,
-                            dpod::overlay::GROUND_TRUTH_COLOR,
-                        );
-                    }
+                if let Some(dir) = &args.vis {
+                    write_overlay(dir, &scene, sid, res, image, &infos, truth.as_mut())?;
                 }
-                for p in &res.poses {
-                    let info = &infos[&p.detection.obj_id];
-                    dpod::overlay::draw_box(
-                        &mut img,
-                        &image.camera,
-                        &p.pose,
-                        info.min,
-                        info.size,
-                        dpod::overlay::ESTIMATE_COLOR,
-                    );
-                }
-                let gts = scene
-                    .gt
-                    .get(&res.im_id)
-                    .map(Vec::as_slice)
-                    .unwrap_or_default();
-                let panels = nocs_panels(
-                    res,
-                    image,
-                    gts,
-                    &infos,
-                    truth.as_mut().expect("set up with --vis"),
-                )?;
-                let img = dpod::overlay::with_panels(&img, &panels);
-                let path = dir.join(format!("{sid:06}_{:06}.png", res.im_id));
-                dpod_plot::save_png_atomic(&img, &path)
-                    .with_context(|| format!("writing {}", path.display()))?;
-                Ok(())
+                journal.record_image(
+                    sid,
+                    res.im_id,
+                    ImageRecord {
+                        estimates: res.estimates.clone(),
+                        quality,
+                        times: res.times.clone(),
+                    },
+                )
             },
         )?;
-        let est = match &mut multiview {
-            None => est,
-            Some((models, sampling, how)) => {
-                let t = std::time::Instant::now();
-                let cams = dpod::multiview::camera_poses(&scene, *how)?;
-                let sets =
-                    dpod::multiview::view_sets(&scene.image_ids(), &cams, args.views, *sampling);
-                let refined = dpod::multiview::refine_scene(
-                    &scene,
-                    sid,
-                    &est,
-                    &cams,
-                    &sets,
-                    &mut pipeline.predictor,
-                    models,
-                    &dpod_refine::RefineConfig::default(),
-                )?;
-                let secs = t.elapsed().as_secs_f64();
-                times.refine += secs;
-                // Each image's time gains its share of the scene's refinement.
-                let per = secs / scene.image_ids().len().max(1) as f64;
-                let time: std::collections::BTreeMap<u32, f64> =
-                    est.iter().map(|e| (e.im_id, e.time)).collect();
-                refined
-                    .into_iter()
-                    .map(|mut e| {
-                        e.time = time.get(&e.im_id).copied().unwrap_or(0.0) + per;
-                        e
-                    })
-                    .collect()
-            }
-        };
-        all.extend(est);
+        if let Some(models) = &mut multiview {
+            let est: Vec<_> = journal
+                .done_images(sid)
+                .flat_map(|(_, r)| r.estimates.iter().cloned())
+                .collect();
+            let t = std::time::Instant::now();
+            let cams = dpod::multiview::camera_poses(&scene, camera_poses)?;
+            let sets = dpod::multiview::view_sets(&scene.image_ids(), &cams, args.views, sampling);
+            let mut sets_done =
+                dpod::progress::Progress::new("multi-view refinement", sets.len() as u64, "sets");
+            let refined = dpod::multiview::refine_scene_with_progress(
+                &scene,
+                sid,
+                &est,
+                &cams,
+                &sets,
+                &mut pipeline.predictor,
+                models,
+                &dpod_refine::RefineConfig::default(),
+                &mut |set| sets_done.inc(&format!("scene {sid} views {set:?}")),
+            )?;
+            sets_done.finish();
+            let secs = t.elapsed().as_secs_f64();
+            // Each image's time gains its share of the scene's refinement.
+            let per = secs / scene.image_ids().len().max(1) as f64;
+            let time: std::collections::BTreeMap<u32, f64> =
+                est.iter().map(|e| (e.im_id, e.time)).collect();
+            let estimates = refined
+                .into_iter()
+                .map(|mut e| {
+                    e.time = time.get(&e.im_id).copied().unwrap_or(0.0) + per;
+                    e
+                })
+                .collect();
+            journal.record_scene(
+                sid,
+                SceneRecord {
+                    estimates,
+                    refine_s: secs,
+                },
+            )?;
+        }
     }
-    eprintln!();
-    dpod::eval::write_results(&args.out, &all)?;
+    progress.finish();
+    // Everything the results files hold comes from the journal, so that a resumed run writes
+    // what an unbroken one would.
+    let mut all = Vec::new();
+    let mut quality = Vec::new();
+    let mut times = StageTimes::default();
+    for &sid in &scenes {
+        for (im, rec) in journal.done_images(sid) {
+            times.add(&rec.times);
+            quality.extend(rec.quality.iter().map(|q| (sid, im, *q)));
+            if !journal.scenes.contains_key(&sid) {
+                all.extend(rec.estimates.iter().cloned());
+            }
+        }
+        if let Some(rec) = journal.scenes.get(&sid) {
+            times.refine += rec.refine_s;
+            all.extend(rec.estimates.iter().cloned());
+        }
+    }
     let json = serde_json::json!({
         "results": all.iter().map(|e| serde_json::json!({
             "scene_id": e.scene_id, "im_id": e.im_id, "obj_id": e.obj_id, "score": e.score,
@@ -252,11 +365,16 @@ pub fn run(args: &EstimateArgs) -> Result<()> {
         "timings_s": times,
         "variant": args.variant,
     });
+    // The JSON goes last: where it exists, the CSV beside it is from the same run.
+    if jpath.exists() {
+        std::fs::remove_file(&jpath).with_context(|| format!("removing {}", jpath.display()))?;
+    }
     if let Some(path) = &args.correspondence_errors {
         write_correspondence_errors(path, &quality)?;
     }
-    let jpath = args.out.with_extension("json");
+    dpod::eval::write_results(&args.out, &all)?;
     dpod::data::write_atomic(&jpath, serde_json::to_string_pretty(&json)?.as_bytes())?;
+    journal.remove()?;
     let per = |t: f64| 1e3 * t / times.images.max(1) as f64;
     println!(
         "{} poses for {} images ({:.0} ms per image: detector {:.0} ms, pipeline {:.0} ms, \
@@ -271,6 +389,54 @@ pub fn run(args: &EstimateArgs) -> Result<()> {
         jpath.display()
     );
     Ok(())
+}
+
+/// The `--vis` overlay of one image: 3D boxes (ground truth green, estimates blue) and the
+/// predicted and ground-truth NOCS crops.
+fn write_overlay(
+    dir: &std::path::Path,
+    scene: &dpod::data::Scene,
+    sid: u32,
+    res: &dpod::estimate::ImageResult,
+    image: &dpod::pipeline::ImageInput<'_>,
+    infos: &std::collections::BTreeMap<u32, dpod::mesh::ModelInfo>,
+    truth: Option<&mut dpod::crop_quality::GroundTruthModels>,
+) -> Result<()> {
+    let mut img =
+        dpod::overlay::to_image(image.width, image.height, image.rgb).context("image buffer")?;
+    let gts = scene
+        .gt
+        .get(&res.im_id)
+        .map(Vec::as_slice)
+        .unwrap_or_default();
+    for g in gts {
+        if let Some(info) = infos.get(&g.obj_id) {
+            let pose = dpod::geometry::Pose::from_row_major(&g.cam_r_m2c, &g.cam_t_m2c);
+            dpod::overlay::draw_box(
+                &mut img,
+                &image.camera,
+                &pose,
+                info.min,
+                info.size,
+                dpod::overlay::GROUND_TRUTH_COLOR,
+            );
+        }
+    }
+    for p in &res.poses {
+        let info = &infos[&p.detection.obj_id];
+        dpod::overlay::draw_box(
+            &mut img,
+            &image.camera,
+            &p.pose,
+            info.min,
+            info.size,
+            dpod::overlay::ESTIMATE_COLOR,
+        );
+    }
+    let panels = nocs_panels(res, image, gts, infos, truth.context("set up with --vis")?)?;
+    let img = dpod::overlay::with_panels(&img, &panels);
+    let path = dir.join(format!("{sid:06}_{:06}.png", res.im_id));
+    dpod_plot::save_png_atomic(&img, &path).with_context(|| format!("writing {}", path.display()))
 }
 
 /// The `--correspondence-errors` CSV, and a summary of the crop figures on stderr.

@@ -36,6 +36,18 @@ pub struct EvalArgs {
 }
 
 pub fn run(args: &EvalArgs) -> Result<()> {
+    use dpod::outputs::{self, NamedPath};
+    // The output is checked before the evaluation, and may not overwrite an input.
+    let mut inputs = vec![NamedPath::new("--results", &args.results)];
+    inputs.extend(args.targets.iter().map(|t| NamedPath::new("--targets", t)));
+    inputs.extend(
+        args.correspondences
+            .iter()
+            .map(|c| NamedPath::new("--correspondences", c)),
+    );
+    outputs::check_distinct(&[NamedPath::new("--out", &args.out)], &inputs)?;
+    outputs::prepare_file("--out", &args.out)?;
+    outputs::remove_stale_temporaries(&args.out);
     let ds = BopDataset::open(&args.dataset)?;
     let targets = match &args.targets {
         Some(p) => dpod_data::load_test_targets(p)?,
@@ -78,13 +90,8 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         let v = dpod_eval::correspondence::load_instance_errors(p)?;
         report.correspondence_error = Some(dpod_eval::correspondence::summarize(&v));
     }
-    for (s, i, why) in &report.vsd.skipped {
-        eprintln!("eval: VSD skipped for scene {s} image {i}: {why}");
-    }
+    // The table says on how many images VSD was skipped and why (one line, not one per image).
     print!("{}", report.table());
-    if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    }
     dpod_data::write_atomic(&args.out, report.to_json().as_bytes())?;
     eprintln!("eval: wrote {}", args.out.display());
     Ok(())

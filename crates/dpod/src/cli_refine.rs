@@ -5,7 +5,8 @@ use anyhow::{bail, Context, Result};
 use clap::Args;
 use dpod::estimate::NetworksConfig;
 use dpod::multiview::{
-    camera_poses, parse_camera_poses, parse_sampling, refine_models, refine_scene, view_sets,
+    camera_poses, parse_camera_poses, parse_sampling, refine_models, refine_scene_with_progress,
+    view_sets,
 };
 use dpod_refine::RefineConfig;
 
@@ -55,9 +56,25 @@ pub struct RefineArgs {
 }
 
 pub fn run(args: &RefineArgs) -> Result<()> {
+    use dpod::outputs::{self, NamedPath};
     if args.views == 0 {
-        bail!("--views must be at least 1");
+        bail!("--views must be at least 1, not 0");
     }
+    if !(1..=100_000).contains(&args.iterations) {
+        bail!(
+            "--iterations must be between 1 and 100000, not {}",
+            args.iterations
+        );
+    }
+    outputs::check_distinct(
+        &[NamedPath::new("--out", &args.out)],
+        &[
+            NamedPath::new("--estimates", &args.estimates),
+            NamedPath::new("--models", &args.models),
+        ],
+    )?;
+    outputs::prepare_file("--out", &args.out)?;
+    outputs::remove_stale_temporaries(&args.out);
     let sampling = parse_sampling(&args.sampling, args.seed)?;
     let how = parse_camera_poses(&args.camera_poses)?;
     let ds = dpod::data::BopDataset::open(&args.dataset)?;
@@ -73,30 +90,44 @@ pub fn run(args: &RefineArgs) -> Result<()> {
         max_iterations: args.iterations,
         ..Default::default()
     };
-    let scenes = match args.scene {
-        Some(s) => vec![s],
-        None => ds.scene_ids(&args.split)?,
+    let scenes = {
+        let all = ds.scene_ids(&args.split)?;
+        match args.scene {
+            Some(s) if !all.contains(&s) => bail!(
+                "--scene {s}: {} has no scene {s} (it has {all:?})",
+                ds.split_dir(&args.split).display()
+            ),
+            Some(s) => vec![s],
+            None => all,
+        }
     };
     let mut out = Vec::new();
     let t0 = std::time::Instant::now();
-    let mut n_sets = 0;
+    // The sets of every scene first, so that the progress knows the total.
+    let mut work = Vec::new();
     for sid in scenes {
         let scene = dpod::data::Scene::open(&ds, &args.split, sid)?;
         let cams = camera_poses(&scene, how)?;
         let ims: Vec<u32> = scene.image_ids();
         let sets = view_sets(&ims, &cams, args.views, sampling);
-        n_sets += sets.len();
-        out.extend(refine_scene(
-            &scene,
-            sid,
+        work.push((sid, scene, cams, sets));
+    }
+    let n_sets: usize = work.iter().map(|w| w.3.len()).sum();
+    let mut progress = dpod::progress::Progress::new("refine", n_sets as u64, "sets");
+    for (sid, scene, cams, sets) in &work {
+        out.extend(refine_scene_with_progress(
+            scene,
+            *sid,
             &estimates,
-            &cams,
-            &sets,
+            cams,
+            sets,
             &mut predictor,
             &mut models,
             &cfg,
+            &mut |set| progress.inc(&format!("scene {sid} views {set:?}")),
         )?);
     }
+    progress.finish();
     dpod::eval::write_results(&args.out, &out)?;
     println!(
         "{} refined poses from {n_sets} sets of up to {} views in {:.1} s -> {}",

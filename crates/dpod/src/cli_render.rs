@@ -33,8 +33,9 @@ pub struct RenderArgs {
 }
 
 pub fn run(args: &RenderArgs) -> Result<()> {
-    let ctx = dpod::gpu::GpuContext::shared()?;
+    dpod::outputs::prepare_dir("--out", &args.out)?;
     let dataset = BopDataset::open(&args.dataset)?;
+    let ctx = dpod::gpu::GpuContext::shared()?;
     let (scene, models) = open_scene(&dataset, &args.split, args.scene, &ctx)?;
     let view = gt_view(&models, &scene, args.image)?;
     let mut renderer = Renderer::new(ctx.clone());

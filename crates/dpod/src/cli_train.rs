@@ -32,15 +32,49 @@ pub struct TrainArgs {
     #[arg(long)]
     out: PathBuf,
     /// Continue from OUT/checkpoint.safetensors (same config): ends with the same weights as
-    /// an unbroken run.
+    /// an unbroken run. With --steps N the run continues (or ends) at step N instead: N may
+    /// extend a finished run, not go below the checkpoint's step; the learning-rate milestones
+    /// stay those of the config.
     #[arg(long)]
     resume: bool,
     /// Use this background-photo folder instead of the config's.
     #[arg(long)]
     backgrounds: Option<PathBuf>,
-    /// Override the config's number of steps.
+    /// Override the config's number of steps (at least 1).
     #[arg(long)]
     steps: Option<u64>,
+}
+
+/// The checks of `dpod train` before any GPU work: `--steps`, `--backgrounds`, `--out`
+/// (created, writable) and, with `--resume`, the checkpoint and its step.
+fn check_train_args(args: &TrainArgs) -> Result<()> {
+    if args.steps == Some(0) {
+        anyhow::bail!("--steps must be at least 1, not 0");
+    }
+    if let Some(b) = &args.backgrounds {
+        crate::cli_synth::check_backgrounds("--backgrounds", b)?;
+    }
+    dpod::outputs::prepare_dir("--out", &args.out)?;
+    if args.resume {
+        let ckpt = args.out.join("checkpoint.safetensors");
+        if !ckpt.is_file() {
+            anyhow::bail!(
+                "--resume: there is no checkpoint {} (leave --resume out to start the run)",
+                ckpt.display()
+            );
+        }
+        let step = dpod_train::checkpoint_step(&ckpt)?;
+        if let Some(n) = args.steps {
+            if n < step {
+                anyhow::bail!(
+                    "--steps {n} is below step {step} of the checkpoint {}: --resume can only \
+                     continue a run (pass --steps {step} or more)",
+                    ckpt.display()
+                );
+            }
+        }
+    }
+    Ok(())
 }
 
 pub fn run(args: &TrainArgs) -> Result<()> {
@@ -48,12 +82,15 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         return run_detect(args);
     }
     let mut cfg = dpod_train::TrainConfig::load(&args.config)?;
+    check_train_args(args)?;
     if let Some(b) = &args.backgrounds {
         cfg.backgrounds = Some(b.clone());
     }
     if let Some(s) = args.steps {
         cfg.steps = s;
     }
+    cfg.validate()
+        .map_err(|e| anyhow::anyhow!("config {}: {e}", args.config.display()))?;
     let ctx = dpod::gpu::GpuContext::shared()?;
     eprintln!(
         "training object {} ({:?}, {} × {} crops, batch {}) for {} steps on {}",
@@ -92,12 +129,15 @@ pub fn run(args: &TrainArgs) -> Result<()> {
 
 fn run_detect(args: &TrainArgs) -> Result<()> {
     let mut cfg = dpod_train::DetectTrainConfig::load(&args.config)?;
+    check_train_args(args)?;
     if let Some(b) = &args.backgrounds {
         cfg.backgrounds = Some(b.clone());
     }
     if let Some(s) = args.steps {
         cfg.steps = s;
     }
+    cfg.validate()
+        .map_err(|e| anyhow::anyhow!("config {}: {e}", args.config.display()))?;
     let ctx = dpod::gpu::GpuContext::shared()?;
     eprintln!(
         "training the detector for objects {:?} ({} × {} input, batch {}) for {} steps on {}",
@@ -150,7 +190,7 @@ pub struct ConvertArgs {
     /// A CENet `model.safetensors` (f32 or bf16).
     #[arg(long)]
     input: PathBuf,
-    /// Output file (written atomically; may be the input).
+    /// Output file (written atomically; not the input).
     #[arg(long)]
     out: PathBuf,
     #[arg(long, value_enum, default_value = "bf16")]
@@ -160,6 +200,13 @@ pub struct ConvertArgs {
 /// `dpod convert-weights`: rewrites a CENet's weights in another storage type; the network
 /// still computes in f32.
 pub fn run_convert(args: &ConvertArgs) -> Result<()> {
+    use dpod::outputs::{check_distinct, prepare_file, NamedPath};
+    crate::cli_synth::check_file("--input", &args.input)?;
+    check_distinct(
+        &[NamedPath::new("--out", &args.out)],
+        &[NamedPath::new("--input", &args.input)],
+    )?;
+    prepare_file("--out", &args.out)?;
     let w = dpod_cenet::CenetWeights::load(&args.input)?;
     let storage = match args.storage {
         StorageArg::F32 => dpod_cenet::Storage::F32,

@@ -54,6 +54,13 @@ pub struct DemoReport {
 
 /// Runs the demo (see the module docs); images and overlays go under `cfg.out`.
 pub fn run_demo(ctx: &Arc<GpuContext>, cfg: &DemoConfig) -> Result<DemoReport> {
+    let scfg = SynthConfig {
+        images: cfg.images,
+        objects_per_image: cfg.objects_per_image,
+        seed: cfg.seed,
+        ..Default::default()
+    };
+    scfg.validate().context("demo")?;
     let info_path = cfg.models.join("models_info.json");
     let infos = dpod_mesh::load_models_info(&info_path)
         .with_context(|| format!("reading {}", info_path.display()))?;
@@ -72,12 +79,6 @@ pub fn run_demo(ctx: &Arc<GpuContext>, cfg: &DemoConfig) -> Result<DemoReport> {
         .collect();
     let data = cfg.out.join("dataset");
     let _ = std::fs::remove_dir_all(&data);
-    let scfg = SynthConfig {
-        images: cfg.images,
-        objects_per_image: cfg.objects_per_image,
-        seed: cfg.seed,
-        ..Default::default()
-    };
     synthesize(ctx, &models, &infos, &scfg, &data, "test", |_, _| {})?;
     let ds = BopDataset::open(&data)?;
     let scene = Scene::open(&ds, "test", 0)?;

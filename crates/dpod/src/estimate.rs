@@ -166,8 +166,18 @@ pub fn load_detections(path: &Path) -> Result<BTreeMap<(u32, u32), Vec<Detection
         .with_context(|| format!("{}: not a BOP detections list", path.display()))?;
     let mut out: BTreeMap<(u32, u32), Vec<Detection>> = BTreeMap::new();
     for (i, d) in list.into_iter().enumerate() {
-        if !(d.bbox.iter().all(|v| v.is_finite()) && d.bbox[2] > 0.0 && d.bbox[3] > 0.0) {
-            bail!("{}: detection {i} has box {:?}", path.display(), d.bbox);
+        // Boxes are pixels of an image: beyond a million pixels from the origin is no box.
+        let sane = d.bbox.iter().all(|v| v.is_finite() && v.abs() <= 1e6);
+        if !(sane && d.bbox[2] > 0.0 && d.bbox[3] > 0.0) {
+            bail!(
+                "{}: detection {i} has box {:?}: [x, y, w, h] must be finite pixels within \
+                 1e6 with w, h > 0",
+                path.display(),
+                d.bbox
+            );
+        }
+        if !d.score.is_finite() {
+            bail!("{}: detection {i} has score {}", path.display(), d.score);
         }
         out.entry((d.scene_id, d.image_id))
             .or_default()
@@ -181,7 +191,7 @@ pub fn load_detections(path: &Path) -> Result<BTreeMap<(u32, u32), Vec<Detection
 }
 
 /// Seconds spent per stage over a run.
-#[derive(Clone, Debug, Default, Serialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct StageTimes {
     pub load: f64,
     /// The built-in detector.
@@ -192,18 +202,78 @@ pub struct StageTimes {
     pub images: usize,
 }
 
+impl StageTimes {
+    /// Adds `other`'s seconds and images to these.
+    pub fn add(&mut self, other: &StageTimes) {
+        self.load += other.load;
+        self.detect += other.detect;
+        self.refine += other.refine;
+        self.pipeline += other.pipeline;
+        self.images += other.images;
+    }
+
+    /// What was spent since `before` (an earlier copy of these times).
+    pub fn since(&self, before: &StageTimes) -> StageTimes {
+        StageTimes {
+            load: self.load - before.load,
+            detect: self.detect - before.detect,
+            refine: self.refine - before.refine,
+            pipeline: self.pipeline - before.pipeline,
+            images: self.images - before.images,
+        }
+    }
+}
+
+/// Refuses an image that does not fit its camera: its size must be the dataset's
+/// `camera.json` size where there is one, and the principal point of `cam_K` must lie inside
+/// it (a 320×240 image under a 640×480 camera would otherwise be used as if it fitted).
+pub fn check_image_fits_camera(
+    path: &Path,
+    size: (u32, u32),
+    cam_k: &[f64; 9],
+    dataset_camera: Option<&dpod_data::CameraInfo>,
+) -> Result<()> {
+    if let Some(c) = dataset_camera {
+        if size != (c.width, c.height) {
+            bail!(
+                "{}: the image is {}x{} but the dataset's camera.json says {}x{}",
+                path.display(),
+                size.0,
+                size.1,
+                c.width,
+                c.height
+            );
+        }
+    }
+    let (cx, cy) = (cam_k[2], cam_k[5]);
+    if !(cx >= 0.0 && cx <= size.0 as f64 && cy >= 0.0 && cy <= size.1 as f64) {
+        bail!(
+            "{}: the image is {}x{} but its camera's principal point ({cx}, {cy}) lies outside \
+             it: the image does not belong to this camera",
+            path.display(),
+            size.0,
+            size.1
+        );
+    }
+    Ok(())
+}
+
 /// One image's results.
 pub struct ImageResult {
     pub scene_id: u32,
     pub im_id: u32,
+    /// The rows of the results file for this image (one per pose).
+    pub estimates: Vec<Estimate>,
     pub poses: Vec<PoseEstimate>,
     pub seconds: f64,
+    /// This image's share of the stage times.
+    pub times: StageTimes,
     /// Crops and correspondences (when the pipeline keeps them).
     pub crops: Vec<crate::pipeline::CropCorrespondences>,
 }
 
-/// Runs the pipeline on every image of `scene` (or only `images`), calling `each` after each
-/// image (progress, visualisation).
+/// Runs the pipeline on every image of `scene`, calling `each` after each image (progress,
+/// visualisation).
 #[allow(clippy::too_many_arguments)]
 pub fn estimate_scene(
     pipeline: &mut Pipeline<CenetPredictor>,
@@ -213,19 +283,54 @@ pub fn estimate_scene(
     detections: &mut DetectionSource,
     icp: Option<&BTreeMap<u32, crate::icp_refine::IcpModel>>,
     times: &mut StageTimes,
+    each: impl FnMut(&ImageResult, &ImageInput<'_>) -> Result<()>,
+) -> Result<Vec<Estimate>> {
+    let images = scene.image_ids();
+    estimate_images(
+        pipeline, ds, scene, scene_id, &images, detections, icp, times, each,
+    )
+}
+
+/// [`estimate_scene`] on the images `images` of `scene` only (the rest of a resumed run).
+#[allow(clippy::too_many_arguments)]
+pub fn estimate_images(
+    pipeline: &mut Pipeline<CenetPredictor>,
+    ds: &BopDataset,
+    scene: &Scene,
+    scene_id: u32,
+    images: &[u32],
+    detections: &mut DetectionSource,
+    icp: Option<&BTreeMap<u32, crate::icp_refine::IcpModel>>,
+    times: &mut StageTimes,
     mut each: impl FnMut(&ImageResult, &ImageInput<'_>) -> Result<()>,
 ) -> Result<Vec<Estimate>> {
-    let _ = ds;
+    let dataset_camera = ds.camera()?;
     let mut out = Vec::new();
-    for im in scene.image_ids() {
+    for &im in images {
+        let before = times.clone();
         let t0 = Instant::now();
-        let rgb = dpod_data::load_rgb(&scene.rgb_path(im)?)?;
+        let rgb_path = scene.rgb_path(im)?;
+        let rgb = dpod_data::load_rgb(&rgb_path)?;
+        let cam = scene
+            .cameras
+            .get(&im)
+            .with_context(|| format!("image {im} has no scene_camera entry"))?;
+        check_image_fits_camera(
+            &rgb_path,
+            (rgb.width, rgb.height),
+            &cam.cam_k,
+            dataset_camera.as_ref(),
+        )?;
         let needs_depth = pipeline.variant.needs_depth() || icp.is_some();
         let depth = match (needs_depth, scene.depth_path(im)) {
-            (true, Some(p)) => Some(dpod_data::load_depth_mm(
-                &p,
-                scene.depth_scale(im).unwrap_or(1.0),
-            )?),
+            (true, Some(p)) => {
+                let d = dpod_data::load_depth_mm(&p, scene.depth_scale(im).unwrap_or(1.0))?;
+                dpod_data::expect_size(&p, (d.width, d.height), (rgb.width, rgb.height))
+                    .with_context(|| {
+                        format!("the depth image must match {}", rgb_path.display())
+                    })?;
+                Some(d)
+            }
             (true, None) => bail!(
                 "image {im} has no depth for the {:?} variant{}",
                 pipeline.variant,
@@ -233,10 +338,6 @@ pub fn estimate_scene(
             ),
             (false, _) => None,
         };
-        let cam = scene
-            .cameras
-            .get(&im)
-            .with_context(|| format!("image {im} has no scene_camera entry"))?;
         let k = cam.cam_k;
         let mut detect_s = 0.0;
         let dets: Vec<Detection> = match detections {
@@ -329,8 +430,9 @@ pub fn estimate_scene(
         times.pipeline += (t2 - t1).as_secs_f64();
         times.images += 1;
         let seconds = (t2 - t0).as_secs_f64();
-        for p in &poses {
-            out.push(Estimate {
+        let estimates: Vec<Estimate> = poses
+            .iter()
+            .map(|p| Estimate {
                 scene_id,
                 im_id: im,
                 obj_id: p.detection.obj_id,
@@ -338,14 +440,17 @@ pub fn estimate_scene(
                 r: p.pose.r_row_major(),
                 t: p.pose.t.to_array(),
                 time: seconds,
-            });
-        }
+            })
+            .collect();
+        out.extend(estimates.iter().cloned());
         each(
             &ImageResult {
                 scene_id,
                 im_id: im,
+                estimates,
                 poses,
                 seconds,
+                times: times.since(&before),
                 crops,
             },
             &image,

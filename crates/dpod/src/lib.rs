@@ -4,11 +4,14 @@ pub mod crop_quality;
 pub mod demo;
 pub mod detections;
 pub mod estimate;
+pub mod estimate_journal;
 pub mod icp_refine;
 pub mod models;
 pub mod multiview;
+pub mod outputs;
 pub mod overlay;
 pub mod pipeline;
+pub mod progress;
 pub mod render_image;
 pub mod synth;
 

@@ -149,6 +149,32 @@ pub fn refine_scene(
     models: &mut BTreeMap<u32, RefineModel>,
     cfg: &RefineConfig,
 ) -> Result<Vec<Estimate>> {
+    refine_scene_with_progress(
+        scene,
+        scene_id,
+        estimates,
+        cams,
+        sets,
+        predictor,
+        models,
+        cfg,
+        &mut |_| {},
+    )
+}
+
+/// [`refine_scene`], calling `set_done(set)` after each view set.
+#[allow(clippy::too_many_arguments)]
+pub fn refine_scene_with_progress(
+    scene: &Scene,
+    scene_id: u32,
+    estimates: &[Estimate],
+    cams: &BTreeMap<u32, Pose>,
+    sets: &[Vec<u32>],
+    predictor: &mut CenetPredictor,
+    models: &mut BTreeMap<u32, RefineModel>,
+    cfg: &RefineConfig,
+    set_done: &mut dyn FnMut(&[u32]),
+) -> Result<Vec<Estimate>> {
     // Best estimate per (image, object).
     let mut best: BTreeMap<(u32, u32), &Estimate> = BTreeMap::new();
     for e in estimates.iter().filter(|e| e.scene_id == scene_id) {
@@ -194,7 +220,14 @@ pub fn refine_scene(
                 let Ok(t) = CropTransform::square(&bbox, size, 1.0) else {
                     continue;
                 };
-                let rgb = dpod_data::load_rgb(&scene.rgb_path(im)?)?;
+                let rgb_path = scene.rgb_path(im)?;
+                let rgb = dpod_data::load_rgb(&rgb_path)?;
+                crate::estimate::check_image_fits_camera(
+                    &rgb_path,
+                    (rgb.width, rgb.height),
+                    &cam.cam_k,
+                    None,
+                )?;
                 input.extend(dpod_cenet::crop_rgb(
                     &rgb.data,
                     rgb.width as usize,
@@ -247,6 +280,7 @@ pub fn refine_scene(
                 });
             }
         }
+        set_done(set);
     }
     Ok(out)
 }

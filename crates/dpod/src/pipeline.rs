@@ -137,10 +137,23 @@ impl<P: CorrespondencePredictor> Pipeline<P> {
         if self.variant.needs_depth() && image.depth.is_none() {
             bail!("the {:?} variant needs a depth image", self.variant);
         }
-        let crops = detections
-            .iter()
-            .map(|d| Ok((*d, CropTransform::square(&d.bbox, self.crop_size, 1.0)?)))
-            .collect::<Result<Vec<_>>>()?;
+        // A box no crop can be cut from (not finite, empty, absurdly far out) is skipped with a
+        // warning; the image's other detections go on.
+        let mut crops = Vec::with_capacity(detections.len());
+        for d in detections {
+            match CropTransform::square(&d.bbox, self.crop_size, 1.0) {
+                Ok(t) => crops.push((*d, t)),
+                Err(e) => log::warn!(
+                    "object {}: detection box {:?} skipped: {e}",
+                    d.obj_id,
+                    d.bbox
+                ),
+            }
+        }
+        if crops.is_empty() {
+            self.last_correspondences.clear();
+            return Ok(Vec::new());
+        }
         let corrs = self.predictor.predict(image, &crops)?;
         self.last_correspondences = if self.keep_correspondences {
             crops

@@ -22,6 +22,7 @@ pub fn gt_view(models: &ObjectModels, scene: &Scene, im_id: u32) -> Result<View>
     let rgb = scene.rgb_path(im_id)?;
     let (width, height) = image::image_dimensions(&rgb)
         .with_context(|| format!("reading the size of {}", rgb.display()))?;
+    crate::estimate::check_image_fits_camera(&rgb, (width, height), &camera.cam_k, None)?;
     let mut view = View::new(Intrinsics::from_k(&camera.cam_k), width, height);
     for (k, pose) in gt.iter().enumerate() {
         let Some(mesh) = models.index(pose.obj_id) else {

@@ -63,7 +63,7 @@ pub struct PnpArgs {
     #[command(flatten)]
     pub common: CommonArgs,
     /// Inlier threshold on the reprojection error (pixels).
-    #[arg(long, default_value_t = 4.0)]
+    #[arg(long, default_value_t = 4.0, allow_negative_numbers = true)]
     pub threshold: f64,
 }
 
@@ -73,7 +73,7 @@ pub struct KabschArgs {
     #[command(flatten)]
     pub common: CommonArgs,
     /// Inlier threshold on the 3D distance (millimetres).
-    #[arg(long, default_value_t = 10.0)]
+    #[arg(long, default_value_t = 10.0, allow_negative_numbers = true)]
     pub threshold: f64,
 }
 
@@ -159,12 +159,37 @@ fn error_json(e: impl std::fmt::Display) -> String {
     serde_json::json!({ "error": e.to_string() }).to_string()
 }
 
+/// Refuses option values the solvers cannot use, naming the option and the value.
+fn check_options(c: &CommonArgs, threshold: f64) -> anyhow::Result<()> {
+    if !(threshold > 0.0 && threshold.is_finite()) {
+        bail!("--threshold must be a positive number, not {threshold}");
+    }
+    if !(c.confidence > 0.0 && c.confidence < 1.0) {
+        bail!(
+            "--confidence must be a probability in (0, 1), not {}",
+            c.confidence
+        );
+    }
+    if !(1..=10_000_000).contains(&c.max_iterations) {
+        bail!(
+            "--max-iterations must be between 1 and 10000000, not {}",
+            c.max_iterations
+        );
+    }
+    Ok(())
+}
+
 /// [`run`] with the output going to `out`.
 pub fn run_to(args: &SolveArgs, out: &mut impl Write) -> anyhow::Result<()> {
     let common = match &args.method {
         SolveMethod::Pnp(a) => &a.common,
         SolveMethod::Kabsch(a) => &a.common,
     };
+    let threshold = match &args.method {
+        SolveMethod::Pnp(a) => a.threshold,
+        SolveMethod::Kabsch(a) => a.threshold,
+    };
+    check_options(common, threshold)?;
     let path = &common.input;
     let text =
         std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;

@@ -66,6 +66,48 @@ impl Default for SynthConfig {
     }
 }
 
+impl SynthConfig {
+    /// Checks the ranges the sampling needs (each error names the field and its value).
+    pub fn validate(&self) -> Result<()> {
+        if self.images == 0 {
+            bail!("images must be at least 1, not 0");
+        }
+        let max = dpod_render::MAX_INSTANCES_PER_VIEW;
+        if self.objects_per_image == 0 || self.objects_per_image > max {
+            bail!(
+                "objects_per_image must be in 1..={max}, not {}",
+                self.objects_per_image
+            );
+        }
+        if self.width == 0 || self.height == 0 || self.width > 16384 || self.height > 16384 {
+            bail!(
+                "the image size must be in 1..=16384 pixels, not {} × {}",
+                self.width,
+                self.height
+            );
+        }
+        let k = self.intrinsics;
+        if !([k.fx, k.fy].iter().all(|f| f.is_finite() && *f > 0.0)
+            && k.cx.is_finite()
+            && k.cy.is_finite())
+        {
+            bail!("intrinsics {k:?} must be finite with fx, fy > 0");
+        }
+        let (near, far) = self.distance;
+        if !(near.is_finite() && far.is_finite() && near > 0.0 && near <= far) {
+            bail!("distance [{near}, {far}] mm must be finite with 0 < near <= far");
+        }
+        if let Some(deg) = self.static_scene_max_angle {
+            if !(deg.is_finite() && deg > 0.0 && deg <= 180.0) {
+                bail!(
+                    "static_scene_max_angle must be a finite angle in (0, 180] degrees, not {deg}"
+                );
+            }
+        }
+        Ok(())
+    }
+}
+
 /// Samples non-degenerate placements: each object's projected bounding sphere may overlap the
 /// others' by at most half its radius, so every object stays partly visible.
 fn place_objects(
@@ -140,12 +182,7 @@ pub fn synthesize(
     if models.is_empty() {
         bail!("no models to render");
     }
-    if cfg.objects_per_image == 0 || cfg.objects_per_image > dpod_render::MAX_INSTANCES_PER_VIEW {
-        bail!(
-            "objects per image must be 1..={}",
-            dpod_render::MAX_INSTANCES_PER_VIEW
-        );
-    }
+    cfg.validate()?;
     for id in models.keys() {
         if !infos.contains_key(id) {
             bail!("object {id} has no models_info entry");

@@ -35,8 +35,8 @@ fn parse_numbers<const N: usize>(field: &str, what: &str) -> Result<[f64; N]> {
     if vals.len() != N {
         bail!("{what}: expected {N} numbers, got {}", vals.len());
     }
-    if vals.iter().any(|v| !v.is_finite()) {
-        bail!("{what}: non-finite value");
+    if let Some(v) = vals.iter().find(|v| !v.is_finite()) {
+        bail!("{what}: non-finite value {v}");
     }
     let mut out = [0.0; N];
     out.copy_from_slice(&vals);
@@ -45,6 +45,8 @@ fn parse_numbers<const N: usize>(field: &str, what: &str) -> Result<[f64; N]> {
 
 /// Parses the text of a results file (`path` only names it in errors). A header line is
 /// optional, empty lines are skipped, and a `time` column may be missing (then `-1`).
+/// Each `R` must be a rotation (`max |RᵀR − I| <` [`dpod_data::ROTATION_TOLERANCE`],
+/// `det R > 0`), `t`, `score` and `time` finite; a file without rows is an error.
 pub fn parse_results(text: &str, path: &Path) -> Result<Vec<Estimate>> {
     let mut out = Vec::new();
     for (i, line) in text.lines().enumerate() {
@@ -55,6 +57,12 @@ pub fn parse_results(text: &str, path: &Path) -> Result<Vec<Estimate>> {
         }
         let est = parse_line(line).with_context(|| format!("{}:{lineno}", path.display()))?;
         out.push(est);
+    }
+    if out.is_empty() {
+        bail!(
+            "{}: no estimates (the results file has no rows; expected {HEADER})",
+            path.display()
+        );
     }
     Ok(out)
 }
@@ -75,7 +83,7 @@ fn parse_line(line: &str) -> Result<Estimate> {
         .parse()
         .with_context(|| format!("score: {:?} is not a number", f[3]))?;
     if !score.is_finite() {
-        bail!("score: non-finite");
+        bail!("score: non-finite value {score}");
     }
     let time = match f.get(6) {
         Some(s) => s
@@ -83,12 +91,26 @@ fn parse_line(line: &str) -> Result<Estimate> {
             .with_context(|| format!("time: {s:?} is not a number"))?,
         None => -1.0,
     };
+    if !time.is_finite() {
+        bail!("time: non-finite value {time}");
+    }
+    let scene_id = int(f[0], "scene_id")?;
+    let im_id = int(f[1], "im_id")?;
+    let obj_id = int(f[2], "obj_id")?;
+    let r = parse_numbers::<9>(f[4], "R")?;
+    if !dpod_data::is_rotation(&r) {
+        let (defect, det) = dpod_data::rotation_defect(&r);
+        bail!(
+            "R: not a rotation matrix (max |RᵀR − I| = {defect:.3e}, det = {det:.6}): {:?}",
+            f[4]
+        );
+    }
     Ok(Estimate {
-        scene_id: int(f[0], "scene_id")?,
-        im_id: int(f[1], "im_id")?,
-        obj_id: int(f[2], "obj_id")?,
+        scene_id,
+        im_id,
+        obj_id,
         score,
-        r: parse_numbers::<9>(f[4], "R")?,
+        r,
         t: parse_numbers::<3>(f[5], "t")?,
         time,
     })

@@ -45,13 +45,33 @@ impl Camera {
                 "K must have positive focal lengths",
             ));
         }
-        Ok(Self {
+        let c = Self {
             fx: k[0],
             fy: k[4],
             cx: k[2],
             cy: k[5],
             skew: k[1],
-        })
+        };
+        c.check()?;
+        Ok(c)
+    }
+
+    /// Checks that the intrinsics are usable by the solvers: finite, within
+    /// ±[`crate::MAX_COORDINATE`], and positive focal lengths.
+    pub fn check(&self) -> Result<()> {
+        let v = [self.fx, self.fy, self.cx, self.cy, self.skew];
+        if !v.iter().all(|v| v.is_finite()) {
+            return Err(GeomError::NonFinite("camera intrinsics"));
+        }
+        if !(self.fx > 0.0 && self.fy > 0.0) {
+            return Err(GeomError::InvalidOption(
+                "camera intrinsics: focal lengths must be positive",
+            ));
+        }
+        if !v.iter().all(|v| v.abs() <= crate::MAX_COORDINATE) {
+            return Err(GeomError::OutOfRange("camera intrinsics"));
+        }
+        Ok(())
     }
 
     /// The LM-O / Linemod camera (BOP `lmo/camera.json`).

@@ -3,7 +3,6 @@
 use crate::camera::Camera;
 use crate::error::{check_len, GeomError, Result};
 use glam::{DMat3, DVec2, DVec3};
-use nalgebra::SymmetricEigen;
 
 /// A depth image in millimetres (camera z), row-major, `0` or non-finite = missing.
 #[derive(Debug, Clone, PartialEq)]
@@ -138,7 +137,10 @@ pub fn normals_from_depth(
             let d = *q - mean;
             cov += DMat3::from_cols(d * d.x, d * d.y, d * d.z);
         }
-        let e = SymmetricEigen::new(crate::pose::to_na(&cov));
+        let Some(e) = crate::linalg::symmetric_eigen3(&crate::pose::to_na(&cov)) else {
+            normals.push(towards);
+            continue;
+        };
         let k = (0..3)
             .min_by(|&a, &b| e.eigenvalues[a].total_cmp(&e.eigenvalues[b]))
             .unwrap_or(0);

@@ -5,9 +5,10 @@
 use crate::camera::Camera;
 use crate::error::{check_finite2, check_finite3, check_len, GeomError, Result};
 use crate::kabsch::kabsch;
+use crate::linalg::{symmetric_eigen12, symmetric_eigen3};
 use crate::pose::Pose;
 use glam::{DMat3, DVec2, DVec3};
-use nalgebra::{DMatrix, DVector, SMatrix, SVector, SymmetricEigen};
+use nalgebra::{DMatrix, DVector, SMatrix, SVector};
 
 type M12 = SMatrix<f64, 12, 12>;
 
@@ -24,13 +25,18 @@ pub fn epnp(camera: &Camera, points_2d: &[DVec2], points_3d: &[DVec3]) -> Result
     }
     check_finite2("points_2d", points_2d)?;
     check_finite3("points_3d", points_3d)?;
+    camera.check()?;
     let normalized: Vec<DVec2> = points_2d.iter().map(|p| camera.normalize(*p)).collect();
+    crate::p3p::check_normalized(&normalized)?;
     epnp_normalized(&normalized, points_3d)
 }
 
 /// EPnP on normalised image coordinates (`K⁻¹ [u v 1]`), inputs assumed finite and ≥ 4.
 pub(crate) fn epnp_normalized(uv: &[DVec2], pw: &[DVec3]) -> Result<Pose> {
     let n = pw.len();
+    if n < 4 || uv.len() != n {
+        return Err(GeomError::NotEnoughPoints { needed: 4, got: n });
+    }
     // Control points: centroid plus principal directions (Lepetit's implementation).
     let c0 = pw.iter().copied().sum::<DVec3>() / n as f64;
     let mut cov = DMat3::ZERO;
@@ -38,7 +44,9 @@ pub(crate) fn epnp_normalized(uv: &[DVec2], pw: &[DVec3]) -> Result<Pose> {
         let d = *p - c0;
         cov += DMat3::from_cols(d * d.x, d * d.y, d * d.z);
     }
-    let eig = SymmetricEigen::new(crate::pose::to_na(&cov));
+    let Some(eig) = symmetric_eigen3(&crate::pose::to_na(&cov)) else {
+        return Err(GeomError::NoConvergence("EPnP: principal directions"));
+    };
     let mut order = [0usize, 1, 2];
     order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
     let lmax = eig.eigenvalues[order[0]];
@@ -56,6 +64,9 @@ pub(crate) fn epnp_normalized(uv: &[DVec2], pw: &[DVec3]) -> Result<Pose> {
         cw[k + 1] = c0 + v * (lam / n as f64).sqrt();
     }
     let cc = DMat3::from_cols(cw[1] - c0, cw[2] - c0, cw[3] - c0);
+    if !(cc.determinant().abs() > 0.0) {
+        return Err(GeomError::Degenerate("EPnP: singular control points"));
+    }
     let cci = cc.inverse();
     let alphas: Vec<[f64; 4]> = pw
         .iter()
@@ -93,7 +104,9 @@ pub(crate) fn epnp_normalized(uv: &[DVec2], pw: &[DVec3]) -> Result<Pose> {
     if !m.iter().all(|v| v.is_finite()) {
         return Err(GeomError::NonFinite("EPnP system"));
     }
-    let eig = SymmetricEigen::new(m);
+    let Some(eig) = symmetric_eigen12(&m) else {
+        return Err(GeomError::NoConvergence("EPnP: null space of M"));
+    };
     let mut idx: Vec<usize> = (0..12).collect();
     idx.sort_by(|&a, &b| eig.eigenvalues[a].total_cmp(&eig.eigenvalues[b]));
     // v[k]: eigenvector of the k-th smallest eigenvalue, as 4 control points.
@@ -140,6 +153,7 @@ pub(crate) fn epnp_normalized(uv: &[DVec2], pw: &[DVec3]) -> Result<Pose> {
         }
     }
     best.map(|b| b.1)
+        .filter(|p| p.is_finite() && crate::error::is_rotation(&p.r, 1e-9))
         .ok_or(GeomError::Degenerate("EPnP found no valid solution"))
 }
 

@@ -3,13 +3,14 @@
 //! fitness / RMSE and convergence test mirror Open3D's `registration_icp`.
 use crate::camera::Camera;
 use crate::depth::{backproject, normals_from_depth, DepthImage};
-use crate::error::{check_finite3, check_len, GeomError, Result};
+use crate::error::{check_finite3, check_init_pose, check_len, GeomError, Result};
 use crate::kabsch::kabsch_weighted;
+use crate::linalg::symmetric_eigen3;
 use crate::metrics::{build_tree, Tree};
 use crate::pose::{exp_so3, nearest_rotation, Pose};
 use glam::{DMat3, DVec3};
 use kiddo::SquaredEuclidean;
-use nalgebra::{SMatrix, SVector, SymmetricEigen};
+use nalgebra::{SMatrix, SVector};
 use rayon::prelude::*;
 use std::num::NonZero;
 
@@ -171,7 +172,9 @@ fn estimate_normals_knn(points: &[DVec3], tree: &Tree, k: usize) -> Vec<DVec3> {
                 let d = points[n.item as usize] - mean;
                 cov += DMat3::from_cols(d * d.x, d * d.y, d * d.z);
             }
-            let e = SymmetricEigen::new(crate::pose::to_na(&cov));
+            let Some(e) = symmetric_eigen3(&crate::pose::to_na(&cov)) else {
+                return (-*p).normalize_or_zero();
+            };
             let i = (0..3)
                 .min_by(|&a, &b| e.eigenvalues[a].total_cmp(&e.eigenvalues[b]))
                 .unwrap_or(0);
@@ -261,6 +264,9 @@ fn step(c: &[Corr], target: &IcpTarget, opts: &IcpOptions) -> Option<Pose> {
     }
 }
 
+/// Hard cap on ICP iterations, whatever `max_iterations` asks for.
+pub const MAX_ICP_ITERATIONS: usize = 10_000;
+
 /// ICP from `init`, aligning `model_points` (model frame) to the target scene points.
 /// Open3D's loop: correspondences (nearest neighbour within the max distance), update,
 /// new correspondences, stop when both the fitness and the RMSE change by less than the
@@ -279,14 +285,22 @@ pub fn icp(
         });
     }
     check_finite3("model points", model_points)?;
-    if !init.is_finite() {
-        return Err(GeomError::NonFinite("initial pose"));
-    }
+    let init = check_init_pose(init)?;
     let d = opts.max_correspondence_distance;
     if !(d.is_finite() && d > 0.0) {
         return Err(GeomError::InvalidOption(
             "max_correspondence_distance must be positive",
         ));
+    }
+    if let RobustKernel::Huber(k) | RobustKernel::Tukey(k) = opts.kernel {
+        if !(k.is_finite() && k > 0.0) {
+            return Err(GeomError::InvalidOption(
+                "robust kernel parameter must be positive and finite",
+            ));
+        }
+    }
+    if d > crate::MAX_COORDINATE {
+        return Err(GeomError::OutOfRange("max_correspondence_distance"));
     }
     if !(opts.relative_fitness >= 0.0 && opts.relative_rmse >= 0.0) {
         return Err(GeomError::InvalidOption(
@@ -295,7 +309,7 @@ pub fn icp(
     }
     let max_d2 = d * d;
     let n = model_points.len();
-    let mut pose = *init;
+    let mut pose = init;
     let mut corr = correspondences(model_points, &pose, target, max_d2);
     if corr.len() < 3 {
         return Err(GeomError::NotEnoughInliers {
@@ -306,13 +320,16 @@ pub fn icp(
     let (mut fit, mut rmse) = fitness_rmse(&corr, n);
     let mut iterations = 0;
     let mut converged = false;
-    for _ in 0..opts.max_iterations {
+    for _ in 0..opts.max_iterations.min(MAX_ICP_ITERATIONS) {
         iterations += 1;
         let Some(upd) = step(&corr, target, opts) else {
             break;
         };
         let np = upd.compose(&pose);
         let np = Pose::new(nearest_rotation(&np.r), np.t);
+        if !np.is_finite() || np.t.abs().max_element() > crate::MAX_COORDINATE {
+            break;
+        }
         let nc = correspondences(model_points, &np, target, max_d2);
         if nc.len() < 3 {
             break;

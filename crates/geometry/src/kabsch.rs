@@ -19,6 +19,9 @@ pub fn kabsch_weighted(model: &[DVec3], camera: &[DVec3], weights: &[f64]) -> Re
             "weights (must be finite and non-negative)",
         ));
     }
+    if weights.iter().any(|w| *w > crate::MAX_COORDINATE) {
+        return Err(GeomError::OutOfRange("weights"));
+    }
     kabsch_impl(model, camera, Some(weights))
 }
 
@@ -57,8 +60,9 @@ fn kabsch_impl(model: &[DVec3], camera: &[DVec3], w: Option<&[f64]>) -> Result<P
         scale += wi * (a.length_squared() + b.length_squared());
     }
     let hn = Matrix3::from_column_slice(&h.to_cols_array());
-    let svd = hn.svd(true, true);
-    let s = svd.singular_values;
+    let Some((u, s, vt)) = crate::linalg::svd3(&hn) else {
+        return Err(GeomError::NoConvergence("Kabsch SVD"));
+    };
     let (smax, smid) = (s.max(), {
         let mut v = [s[0], s[1], s[2]];
         v.sort_by(|a, b| b.total_cmp(a));
@@ -67,7 +71,6 @@ fn kabsch_impl(model: &[DVec3], camera: &[DVec3], w: Option<&[f64]>) -> Result<P
     if !(scale > 0.0) || !(smax > 1e-12 * scale) || !(smid > 1e-9 * smax) {
         return Err(GeomError::Degenerate("points are coincident or collinear"));
     }
-    let (u, vt) = (svd.u.unwrap(), svd.v_t.unwrap());
     let v = vt.transpose();
     let mut d = Matrix3::identity();
     if (v * u.transpose()).determinant() < 0.0 {
@@ -78,7 +81,7 @@ fn kabsch_impl(model: &[DVec3], camera: &[DVec3], w: Option<&[f64]>) -> Result<P
     let r = from_na(&(v * d * u.transpose()));
     let t = pc - r * pm;
     let pose = Pose::new(r, t);
-    if !pose.is_finite() {
+    if !pose.is_finite() || !crate::error::is_rotation(&pose.r, 1e-9) {
         return Err(GeomError::Degenerate("non-finite Kabsch solution"));
     }
     Ok(pose)
@@ -192,7 +195,11 @@ pub fn kabsch_ransac(
         seed: opts.seed,
         ..Default::default()
     };
-    consensus(&est, &ro)
+    let r = consensus(&est, &ro)?;
+    if !(r.model.is_finite() && crate::error::is_rotation(&r.model.r, 1e-6)) {
+        return Err(GeomError::Degenerate("Kabsch-RANSAC: no valid pose"));
+    }
+    Ok(r)
 }
 
 #[cfg(test)]

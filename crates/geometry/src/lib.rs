@@ -25,6 +25,7 @@ pub mod epnp;
 pub mod error;
 pub mod icp;
 pub mod kabsch;
+mod linalg;
 mod lm;
 pub mod metrics;
 pub mod nocs;
@@ -43,11 +44,13 @@ pub use icp::{
     front_facing_points, icp, IcpMethod, IcpOptions, IcpResult, IcpTarget, RobustKernel,
 };
 pub use kabsch::{kabsch, kabsch_ransac, kabsch_weighted, KabschRansacOptions};
+pub use linalg::MAX_COORDINATE;
 pub use lm::refine_pnp_lm;
 pub use metrics::{
     add, adds, correspondence_error, mspd, mssd, rotation_error_deg, translation_error, PointSet,
 };
 pub use nocs::NocsFrame;
+pub use p3p::p3p_solutions;
 pub use pnp_ransac::{pnp_ransac, MinimalSolver, PnpRansacOptions};
 pub use pose::Pose;
 pub use ransac::{RansacOptions, RansacResult};

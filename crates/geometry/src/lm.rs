@@ -1,7 +1,9 @@
 //! Levenberg–Marquardt refinement of the reprojection error (pose in SE(3), left
 //! perturbation `exp(ω)·(R, t) + δ` in the camera frame).
 use crate::camera::Camera;
-use crate::error::{check_finite2, check_finite3, check_len, GeomError, Result};
+use crate::error::{
+    check_finite2, check_finite3, check_init_pose, check_len, is_rotation, GeomError, Result,
+};
 use crate::pose::{exp_so3, Pose};
 use glam::{DVec2, DVec3};
 use nalgebra::{SMatrix, SVector};
@@ -145,18 +147,17 @@ pub fn refine_pnp_lm(
     if n < 3 {
         return Err(GeomError::NotEnoughPoints { needed: 3, got: n });
     }
-    if !init.is_finite() {
-        return Err(GeomError::NonFinite("initial pose"));
+    camera.check()?;
+    let init = check_init_pose(init)?;
+    let pose = lm_unchecked(camera, points_2d, points_3d, indices, &init, max_iterations);
+    if !(pose.is_finite() && is_rotation(&pose.r, 1e-6)) {
+        return Err(GeomError::NoConvergence("Levenberg–Marquardt"));
     }
-    Ok(lm_unchecked(
-        camera,
-        points_2d,
-        points_3d,
-        indices,
-        init,
-        max_iterations,
-    ))
+    Ok(pose)
 }
+
+/// Hard cap on Levenberg–Marquardt iterations, whatever the caller asks for.
+pub(crate) const MAX_LM_ITERATIONS: usize = 1000;
 
 pub(crate) fn lm_unchecked(
     cam: &Camera,
@@ -169,7 +170,7 @@ pub(crate) fn lm_unchecked(
     let mut pose = *init;
     let mut lambda = 1e-4;
     let (mut cost, mut h, mut g) = cost_and_normal_eq(cam, &pose, uv, pw, idx, true);
-    for _ in 0..max_iterations {
+    for _ in 0..max_iterations.min(MAX_LM_ITERATIONS) {
         let mut a = h;
         for d in 0..6 {
             a[(d, d)] += lambda * h[(d, d)].max(1e-9);
@@ -185,11 +186,18 @@ pub(crate) fn lm_unchecked(
         let w = DVec3::new(dx[0], dx[1], dx[2]);
         let dt = DVec3::new(dx[3], dx[4], dx[5]);
         let er = exp_so3(w);
-        let cand = Pose::new(er * pose.r, er * pose.t + dt);
-        let (c2, _, _) = cost_and_normal_eq(cam, &cand, uv, pw, idx, false);
+        let cand = Pose::new(
+            crate::pose::nearest_rotation(&(er * pose.r)),
+            er * pose.t + dt,
+        );
+        let c2 = if cand.is_finite() {
+            cost_and_normal_eq(cam, &cand, uv, pw, idx, false).0
+        } else {
+            f64::NAN
+        };
         if c2.is_finite() && c2 < cost {
             let rel = (cost - c2) / cost.max(1e-300);
-            pose = Pose::new(crate::pose::nearest_rotation(&cand.r), cand.t);
+            pose = cand;
             (cost, h, g) = cost_and_normal_eq(cam, &pose, uv, pw, idx, true);
             lambda = (lambda * 0.1).max(1e-12);
             if rel < 1e-10 {

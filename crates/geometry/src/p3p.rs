@@ -2,6 +2,8 @@
 //! Ottenberg, Nölle: "Review and analysis of solutions of the three point perspective
 //! pose estimation problem", IJCV 1994), with a fourth point to pick among the up to
 //! four solutions.
+use crate::camera::Camera;
+use crate::error::{check_finite2, check_finite3, GeomError, Result};
 use crate::kabsch::kabsch;
 use crate::pose::Pose;
 use glam::{DVec2, DVec3};
@@ -15,10 +17,17 @@ fn quartic_real_roots(c: [f64; 5]) -> Vec<f64> {
         return Vec::new();
     }
     let (b3, b2, b1, b0) = (a3 / a4, a2 / a4, a1 / a4, a0 / a4);
+    if ![b3, b2, b1, b0].iter().all(|b| b.is_finite()) {
+        return Vec::new();
+    }
     let m = Matrix4::new(
         -b3, -b2, -b1, -b0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0,
     );
-    let ev = m.complex_eigenvalues();
+    // Capped Schur iteration: the uncapped `complex_eigenvalues` spins forever on
+    // coefficients that are NaN or overflow (issue 18).
+    let Some(ev) = crate::linalg::complex_eigenvalues4(&m) else {
+        return Vec::new();
+    };
     let mut out = Vec::with_capacity(4);
     for z in ev.iter() {
         if z.im.abs() > 1e-6 * (1.0 + z.re.abs()) {
@@ -39,9 +48,46 @@ fn quartic_real_roots(c: [f64; 5]) -> Vec<f64> {
     out
 }
 
+/// Largest magnitude of normalised image coordinates (`K⁻¹ [u v 1]`) the solvers accept:
+/// rays at most 1e-15 rad from the image plane, far outside any real field of view.
+pub(crate) const MAX_NORMALIZED: f64 = 1e15;
+
+/// Every pose (up to four) of Grunert's P3P for three correspondences between pixels
+/// `points_2d` and model points `points_3d` (`points_2d ≈ project(R X + t)`), sorted by
+/// nothing in particular. The public entry of the minimal solver that
+/// [`crate::pnp_ransac`] uses with a fourth point (e.g. for fuzzing). Errors on non-finite or
+/// out-of-range values and bad intrinsics; degenerate configurations (coincident or collinear
+/// model points) give an empty list or an error.
+pub fn p3p_solutions(
+    camera: &Camera,
+    points_2d: &[DVec2; 3],
+    points_3d: &[DVec3; 3],
+) -> Result<Vec<Pose>> {
+    check_finite2("points_2d", points_2d)?;
+    check_finite3("points_3d", points_3d)?;
+    camera.check()?;
+    let x: [DVec2; 3] = std::array::from_fn(|i| camera.normalize(points_2d[i]));
+    check_normalized(&x)?;
+    Ok(p3p(&x, points_3d))
+}
+
+/// Refuses normalised image coordinates that are non-finite or beyond [`MAX_NORMALIZED`].
+pub(crate) fn check_normalized(x: &[DVec2]) -> Result<()> {
+    if x.iter()
+        .all(|p| p.is_finite() && p.abs().max_element() <= MAX_NORMALIZED)
+    {
+        Ok(())
+    } else {
+        Err(GeomError::OutOfRange("normalised image points"))
+    }
+}
+
 /// Up to four poses with `x_i ∝ R X_i + t` for three normalised image points `x`
 /// (`K⁻¹ [u v 1]`) and model points `pw`.
 pub(crate) fn p3p(x: &[DVec2; 3], pw: &[DVec3; 3]) -> Vec<Pose> {
+    if !x.iter().all(|p| p.is_finite()) || !pw.iter().all(|p| p.is_finite()) {
+        return Vec::new();
+    }
     let j: [DVec3; 3] = std::array::from_fn(|i| DVec3::new(x[i].x, x[i].y, 1.0).normalize());
     let a2 = (pw[1] - pw[2]).length_squared();
     let b2 = (pw[0] - pw[2]).length_squared();
@@ -82,7 +128,8 @@ pub(crate) fn p3p(x: &[DVec2; 3], pw: &[DVec3; 3]) -> Vec<Pose> {
             continue;
         }
         let s1 = (b2 / q).sqrt();
-        let pc = [j[0] * s1, j[1] * (u * s1), j[2] * (v * s1)];
+        let d = refine_depths([s1, u * s1, v * s1], [ca, cb, cg], [a2, b2, c2]);
+        let pc = [j[0] * d[0], j[1] * d[1], j[2] * d[2]];
         if let Ok(p) = kabsch(pw, &pc) {
             if p.is_finite() {
                 out.push(p);
@@ -92,9 +139,55 @@ pub(crate) fn p3p(x: &[DVec2; 3], pw: &[DVec3; 3]) -> Vec<Pose> {
     out
 }
 
+/// Gauss–Newton on the three depths `s` of the law-of-cosines equations
+/// `s_i² + s_j² − 2 s_i s_j cos θ_ij = d_ij²` (at most 5 steps, each kept only if it lowers
+/// the residual). Grunert's quartic is ill-conditioned when the rays are nearly parallel (a
+/// small object far away: its roots cluster and lose half their digits); the polish restores
+/// them where the equations themselves are well conditioned.
+fn refine_depths(mut s: [f64; 3], cos: [f64; 3], d2: [f64; 3]) -> [f64; 3] {
+    let [ca, cb, cg] = cos;
+    let [a2, b2, c2] = d2;
+    let res = |s: &[f64; 3]| -> DVec3 {
+        DVec3::new(
+            s[1] * s[1] + s[2] * s[2] - 2.0 * s[1] * s[2] * ca - a2,
+            s[0] * s[0] + s[2] * s[2] - 2.0 * s[0] * s[2] * cb - b2,
+            s[0] * s[0] + s[1] * s[1] - 2.0 * s[0] * s[1] * cg - c2,
+        )
+    };
+    let mut r = res(&s);
+    for _ in 0..5 {
+        let e = r.length_squared();
+        if !(e > 0.0) || !e.is_finite() {
+            break;
+        }
+        // Rows: ∂r_a, ∂r_b, ∂r_c over (s0, s1, s2); glam matrices are column-major.
+        let jac = glam::DMat3::from_cols(
+            DVec3::new(0.0, 2.0 * (s[0] - s[2] * cb), 2.0 * (s[0] - s[1] * cg)),
+            DVec3::new(2.0 * (s[1] - s[2] * ca), 0.0, 2.0 * (s[1] - s[0] * cg)),
+            DVec3::new(2.0 * (s[2] - s[1] * ca), 2.0 * (s[2] - s[0] * cb), 0.0),
+        );
+        let det = jac.determinant();
+        if !(det.abs() > 1e-300) || !det.is_finite() {
+            break;
+        }
+        let step = jac.inverse() * r;
+        let cand = [s[0] - step.x, s[1] - step.y, s[2] - step.z];
+        let rc = res(&cand);
+        if !(rc.length_squared() < e) || cand.iter().any(|v| !(*v > 0.0)) {
+            break;
+        }
+        s = cand;
+        r = rc;
+    }
+    s
+}
+
 /// P3P on the first three correspondences, keeping the solution with the smallest
 /// reprojection error (normalised coordinates) on the remaining ones.
 pub(crate) fn p3p_disambiguated(x: &[DVec2], pw: &[DVec3]) -> Option<Pose> {
+    if x.len() < 3 || pw.len() < 3 {
+        return None;
+    }
     let sols = p3p(&[x[0], x[1], x[2]], &[pw[0], pw[1], pw[2]]);
     let err = |p: &Pose| -> f64 {
         x[3..]

@@ -5,7 +5,7 @@ use crate::camera::Camera;
 use crate::epnp::epnp_normalized;
 use crate::error::{check_finite2, check_finite3, check_len, GeomError, Result};
 use crate::lm::lm_unchecked;
-use crate::p3p::p3p_disambiguated;
+use crate::p3p::{check_normalized, p3p_disambiguated};
 use crate::pose::Pose;
 use crate::ransac::{consensus, Estimator, RansacOptions, RansacResult, Score};
 use glam::{DVec2, DVec3};
@@ -259,15 +259,9 @@ pub fn pnp_ransac(
     }
     check_finite2("points_2d", points_2d)?;
     check_finite3("points_3d", points_3d)?;
-    let c = camera;
-    if ![c.fx, c.fy, c.cx, c.cy, c.skew]
-        .iter()
-        .all(|v| v.is_finite())
-        || c.fx <= 0.0
-        || c.fy <= 0.0
-    {
-        return Err(GeomError::InvalidOption("camera intrinsics"));
-    }
+    camera.check()?;
+    let norm: Vec<DVec2> = points_2d.iter().map(|p| camera.normalize(*p)).collect();
+    check_normalized(&norm)?;
     let est = PnpEstimator {
         cam: *camera,
         x: points_3d.iter().map(|p| p.x).collect(),
@@ -278,7 +272,7 @@ pub fn pnp_ransac(
         corners: box_corners(points_3d),
         pw: points_3d.to_vec(),
         px: points_2d.to_vec(),
-        norm: points_2d.iter().map(|p| camera.normalize(*p)).collect(),
+        norm,
         sample,
         solver: opts.solver,
         lm_iterations: opts.lm_iterations.max(1),
@@ -291,5 +285,9 @@ pub fn pnp_ransac(
         seed: opts.seed,
         ..Default::default()
     };
-    consensus(&est, &ro)
+    let r = consensus(&est, &ro)?;
+    if !(r.model.is_finite() && crate::error::is_rotation(&r.model.r, 1e-6)) {
+        return Err(GeomError::Degenerate("PnP-RANSAC: no valid pose"));
+    }
+    Ok(r)
 }

@@ -150,11 +150,12 @@ pub fn rotation_angle_between(a: &DMat3, b: &DMat3) -> f64 {
 }
 
 /// Nearest rotation (Frobenius) to an arbitrary 3×3 matrix, via SVD with the
-/// reflection fixed (det +1).
+/// reflection fixed (det +1). A non-finite `m` (or one whose iteration-capped SVD does not
+/// converge) gives a NaN matrix, so callers must check [`DMat3::is_finite`].
 pub fn nearest_rotation(m: &DMat3) -> DMat3 {
-    let nm = to_na(m);
-    let svd = nm.svd(true, true);
-    let (u, vt) = (svd.u.unwrap(), svd.v_t.unwrap());
+    let Some((u, _, vt)) = crate::linalg::svd3(&to_na(m)) else {
+        return DMat3::NAN;
+    };
     let mut d = nalgebra::Matrix3::<f64>::identity();
     if (u * vt).determinant() < 0.0 {
         d[(2, 2)] = -1.0;

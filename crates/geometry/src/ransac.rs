@@ -42,7 +42,7 @@ pub struct RansacOptions {
     pub threshold: f64,
     /// Probability of having drawn at least one all-inlier sample when stopping.
     pub confidence: f64,
-    /// Hard cap on the number of hypotheses (samples).
+    /// Hard cap on the number of hypotheses (samples); at most [`MAX_ITERATIONS`] are drawn.
     pub max_iterations: usize,
     /// Minimum number of hypotheses.
     pub min_iterations: usize,
@@ -101,8 +101,25 @@ pub fn adaptive_iterations(inlier_ratio: f64, sample_size: usize, confidence: f6
     }
 }
 
+/// Hard cap on the hypotheses of one [`consensus`] run, whatever `max_iterations` asks for
+/// (a hostile `--max-iterations 1e18` on pure noise would otherwise run for ever).
+pub const MAX_ITERATIONS: usize = 1_000_000;
+
+/// `m` distinct indices below `n` (`m <= n`). Small samples by rejection (the stream the
+/// solvers were tuned with); large ones by Floyd's algorithm, so that a sample of nearly all
+/// points costs O(m) draws instead of a coupon collector's O(n log n) × O(m).
 fn draw_sample(rng: &mut ChaCha8Rng, n: usize, m: usize, out: &mut Vec<usize>) {
     out.clear();
+    if m > 16 {
+        let mut seen = std::collections::HashSet::with_capacity(m);
+        for j in n - m..n {
+            let t = rng.random_range(0..=j);
+            let pick = if seen.contains(&t) { j } else { t };
+            seen.insert(pick);
+            out.push(pick);
+        }
+        return;
+    }
     while out.len() < m {
         let i = rng.random_range(0..n);
         if !out.contains(&i) {
@@ -182,7 +199,8 @@ pub fn consensus<E: Estimator>(est: &E, opts: &RansacOptions) -> Result<RansacRe
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
     let mut best: Option<(E::Model, Score)> = None;
     let mut k = 0usize;
-    let mut max_k = opts.max_iterations;
+    let cap = opts.max_iterations.min(MAX_ITERATIONS);
+    let mut max_k = cap;
     let mut samples: Vec<Vec<usize>> = Vec::with_capacity(batch);
     while k < max_k {
         let len = batch.min(max_k - k);
@@ -217,7 +235,7 @@ pub fn consensus<E: Estimator>(est: &E, opts: &RansacOptions) -> Result<RansacRe
                     let w = cand.1.inliers as f64 / n as f64;
                     max_k = adaptive_iterations(w, m, opts.confidence)
                         .max(opts.min_iterations)
-                        .min(opts.max_iterations);
+                        .min(cap);
                     best = Some(cand);
                 }
             }

@@ -65,6 +65,10 @@ pub const CANONICAL_VIEW_REFERENCE: DVec3 = DVec3::new(
     0.801_783_725_737_273_2,
 );
 
+/// Most rotations a continuous symmetry is discretised into (bop_toolkit's default step
+/// 0.01 gives 315).
+pub const MAX_CONTINUOUS_STEPS: usize = 100_000;
+
 impl Symmetries {
     /// No symmetry.
     pub fn none() -> Self {
@@ -122,7 +126,8 @@ impl Symmetries {
     /// discrete symmetries, each composed (`R_c R_d`, `R_c t_d + t_c`) with every
     /// discretised continuous rotation; a continuous symmetry gives
     /// `n = ceil(π / max_sym_disc_step)` rotations by `i · 2π / n`, `i = 0..n`, about its
-    /// axis through its offset (`t = −R o + o`). Always contains the identity first.
+    /// axis through its offset (`t = −R o + o`), `n` capped at [`MAX_CONTINUOUS_STEPS`].
+    /// Always contains the identity first.
     pub fn transformations(&self, max_sym_disc_step: f64) -> Vec<SymTransform> {
         let mut disc = vec![SymTransform::IDENTITY];
         disc.extend(
@@ -133,7 +138,11 @@ impl Symmetries {
         let mut cont = Vec::new();
         if max_sym_disc_step.is_finite() && max_sym_disc_step > 0.0 {
             for c in &self.continuous {
-                let n = (std::f64::consts::PI / max_sym_disc_step).ceil().max(1.0) as usize;
+                // At most MAX_CONTINUOUS_STEPS rotations: a tiny (or subnormal) step would
+                // otherwise ask for billions of them.
+                let n = (std::f64::consts::PI / max_sym_disc_step)
+                    .ceil()
+                    .clamp(1.0, MAX_CONTINUOUS_STEPS as f64) as usize;
                 let step = 2.0 * std::f64::consts::PI / n as f64;
                 for i in 0..n {
                     let r = DMat3::from_axis_angle(c.axis, i as f64 * step);

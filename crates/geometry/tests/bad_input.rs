@@ -184,3 +184,350 @@ fn kabsch_icp_metrics_bad_input() {
     assert!(epnp(&Camera::lmo(), &[DVec2::ZERO; 4], &[DVec3::ZERO; 4]).is_err());
     assert!(NocsFrame::new(DVec3::ZERO, DVec3::new(1.0, 0.0, 1.0)).is_err());
 }
+
+// ---------------------------------------------------------------------------------------------
+// Issue 18: hostile input ends quickly (iteration caps, range checks) with an error or a valid
+// answer; an accepted pose is always finite with a proper rotation.
+
+use std::time::{Duration, Instant};
+
+/// Generous bound for one call on hostile input (each takes well under a millisecond).
+const QUICK: Duration = Duration::from_secs(5);
+
+fn assert_valid_pose(p: &Pose) {
+    assert!(p.is_finite(), "{p:?}");
+    let d = p.r.transpose() * p.r - DMat3::IDENTITY;
+    assert!(d.to_cols_array().iter().all(|v| v.abs() < 1e-6), "{p:?}");
+    assert!((p.r.determinant() - 1.0).abs() < 1e-6, "{p:?}");
+}
+
+/// Runs `f`, asserting it returns within [`QUICK`]; an `Ok` pose must be valid.
+fn quick<T>(what: &str, f: impl FnOnce() -> Result<T>, pose_of: impl Fn(&T) -> Pose) -> bool {
+    let t = Instant::now();
+    let r = f();
+    assert!(t.elapsed() < QUICK, "{what}: took {:?}", t.elapsed());
+    match r {
+        Ok(v) => {
+            assert_valid_pose(&pose_of(&v));
+            true
+        }
+        Err(_) => false,
+    }
+}
+
+/// Sets of hostile model points (and matching 2D points) for every solver.
+fn hostile_sets() -> Vec<(&'static str, Vec<DVec2>, Vec<DVec3>)> {
+    let cam = Camera::lmo();
+    let pw = cloud(20);
+    let uv: Vec<DVec2> = pw
+        .iter()
+        .map(|p| cam.project(pose().transform_point(*p)))
+        .collect();
+    let mut v = Vec::new();
+    // The overflowing case of the issue: coordinates 1e154 … 1e300 (products overflow).
+    for s in [1e154, 1e200, 1e300, -1e300, f64::MAX] {
+        v.push((
+            "overflowing 3D",
+            uv.clone(),
+            pw.iter().map(|p| *p * s).collect(),
+        ));
+        v.push((
+            "overflowing 2D",
+            uv.iter().map(|p| *p * s).collect(),
+            pw.clone(),
+        ));
+        v.push((
+            "overflowing both",
+            uv.iter().map(|p| *p * s).collect(),
+            pw.iter().map(|p| *p * s).collect(),
+        ));
+    }
+    // Tiny and subnormal coordinates.
+    for s in [1e-300, f64::MIN_POSITIVE / 4.0] {
+        v.push((
+            "tiny both",
+            uv.iter().map(|p| *p * s).collect(),
+            pw.iter().map(|p| *p * s).collect(),
+        ));
+    }
+    v.push((
+        "just over 1e9",
+        uv.clone(),
+        pw.iter().map(|p| *p * 1e8).collect(),
+    ));
+    v.push(("NaN 3D", uv.clone(), vec![DVec3::NAN; 20]));
+    v.push(("inf 2D", vec![DVec2::INFINITY; 20], pw.clone()));
+    v.push((
+        "identical 3D",
+        uv.clone(),
+        vec![DVec3::new(1.0, 2.0, 3.0); 20],
+    ));
+    v.push((
+        "identical 2D",
+        vec![DVec2::new(300.0, 200.0); 20],
+        pw.clone(),
+    ));
+    v.push((
+        "collinear 3D",
+        uv.clone(),
+        (0..20).map(|i| DVec3::X * i as f64).collect(),
+    ));
+    v.push(("duplicated", vec![uv[0]; 20], vec![pw[0]; 20]));
+    v.push(("3 points", uv[..3].to_vec(), pw[..3].to_vec()));
+    v.push(("4 points", uv[..4].to_vec(), pw[..4].to_vec()));
+    v.push(("empty", vec![], vec![]));
+    v
+}
+
+#[test]
+fn pnp_solvers_end_quickly_on_hostile_input() {
+    let cams = [
+        Camera::lmo(),
+        Camera::new(1e-300, 1e-300, 0.0, 0.0),
+        Camera::new(1e300, 1e300, 1e300, 1e300),
+        Camera::new(f64::NAN, 500.0, 320.0, 240.0),
+    ];
+    let o = PnpRansacOptions {
+        max_iterations: 200,
+        ..Default::default()
+    };
+    for (what, uv, pw) in hostile_sets() {
+        for cam in &cams {
+            for solver in [MinimalSolver::P3p, MinimalSolver::Epnp(5)] {
+                let o = PnpRansacOptions { solver, ..o };
+                quick(what, || pnp_ransac(cam, &uv, &pw, &o), |r| r.model);
+            }
+            quick(what, || epnp(cam, &uv, &pw), |p| *p);
+            if uv.len() >= 3 {
+                let (a, b) = ([uv[0], uv[1], uv[2]], [pw[0], pw[1], pw[2]]);
+                quick(
+                    what,
+                    || p3p_solutions(cam, &a, &b),
+                    |s: &Vec<Pose>| s.first().copied().unwrap_or_default(),
+                );
+            }
+            quick(
+                what,
+                || refine_pnp_lm(cam, &uv, &pw, None, &pose(), 100_000),
+                |p| *p,
+            );
+        }
+    }
+    // Hostile options: the hypothesis count is capped even when asked for usize::MAX.
+    let (_, uv, pw) = &hostile_sets()[0];
+    let noise: Vec<DVec2> = (0..20)
+        .map(|i| DVec2::new((i * 37 % 640) as f64, (i * 91 % 480) as f64))
+        .collect();
+    let t = Instant::now();
+    let r = pnp_ransac(
+        &Camera::lmo(),
+        &noise,
+        &cloud(20),
+        &PnpRansacOptions {
+            max_iterations: 20_000,
+            min_inliers: 20,
+            lm_iterations: usize::MAX,
+            ..o
+        },
+    );
+    assert!(r.is_err() && t.elapsed() < QUICK * 4, "{:?}", t.elapsed());
+    assert!(pnp_ransac(&Camera::lmo(), uv, pw, &o).is_err());
+    // Sample sizes as large as the data: bounded sampling.
+    let pw = cloud(500);
+    let uv: Vec<DVec2> = pw
+        .iter()
+        .map(|p| Camera::lmo().project(pose().transform_point(*p)))
+        .collect();
+    let r = quick(
+        "EPnP sample of every point",
+        || {
+            pnp_ransac(
+                &Camera::lmo(),
+                &uv,
+                &pw,
+                &PnpRansacOptions {
+                    solver: MinimalSolver::Epnp(500),
+                    max_iterations: 20,
+                    ..o
+                },
+            )
+        },
+        |r| r.model,
+    );
+    assert!(
+        r,
+        "exact data with an EPnP sample of all points must be solved"
+    );
+    // LM from a starting pose that is not a rotation, NaN, or huge.
+    for init in [
+        Pose::new(DMat3::ZERO, DVec3::new(0.0, 0.0, 700.0)),
+        Pose::new(DMat3::IDENTITY * 2.0, DVec3::new(0.0, 0.0, 700.0)),
+        Pose::new(-DMat3::IDENTITY, DVec3::new(0.0, 0.0, 700.0)),
+        Pose::new(DMat3::IDENTITY, DVec3::splat(1e300)),
+        Pose::new(DMat3::IDENTITY, DVec3::NAN),
+    ] {
+        assert!(!quick(
+            "LM init",
+            || refine_pnp_lm(&Camera::lmo(), &uv, &pw, None, &init, 50),
+            |p| *p
+        ));
+    }
+}
+
+#[test]
+fn overflowing_pnp_case_from_the_issue_is_refused() {
+    // A `dpod solve pnp` case with coordinates ~1e154: P3P's companion-matrix eigenvalues
+    // (nalgebra's uncapped Schur iteration) spun for ever on the overflowing coefficients.
+    let cam = Camera::lmo();
+    let pw: Vec<DVec3> = (0..12)
+        .map(|i| {
+            let f = i as f64;
+            DVec3::new(f.sin(), (2.0 * f).cos(), f * 0.1) * 1e154
+        })
+        .collect();
+    let uv: Vec<DVec2> = (0..12)
+        .map(|i| DVec2::new(1e154 * (i as f64).cos(), 320.0))
+        .collect();
+    let t = Instant::now();
+    let e = pnp_ransac(&cam, &uv, &pw, &PnpRansacOptions::default()).unwrap_err();
+    assert!(matches!(e, GeomError::OutOfRange(_)), "{e}");
+    assert!(t.elapsed() < QUICK);
+    // Just inside the range (1e9), finite: no hang either.
+    let pw: Vec<DVec3> = cloud(30).iter().map(|p| *p * 2e7).collect();
+    let uv: Vec<DVec2> = pw
+        .iter()
+        .map(|p| {
+            cam.project(Pose::new(DMat3::IDENTITY, DVec3::new(0.0, 0.0, 9e8)).transform_point(*p))
+        })
+        .collect();
+    quick(
+        "1e9 range",
+        || pnp_ransac(&cam, &uv, &pw, &PnpRansacOptions::default()),
+        |r| r.model,
+    );
+}
+
+#[test]
+fn rigid_solvers_end_quickly_on_hostile_input() {
+    let o = KabschRansacOptions {
+        max_iterations: 200,
+        ..Default::default()
+    };
+    for (what, _, pw) in hostile_sets() {
+        let moved: Vec<DVec3> = pw.iter().map(|p| pose().transform_point(*p)).collect();
+        for (a, b) in [(&pw, &moved), (&pw, &pw), (&moved, &pw)] {
+            quick(what, || kabsch(a, b), |p| *p);
+            quick(what, || kabsch_ransac(a, b, &o), |r| r.model);
+            let w = vec![1.0; a.len()];
+            quick(what, || kabsch_weighted(a, b, &w), |p| *p);
+        }
+        let w = vec![1e300; pw.len()];
+        assert!(kabsch_weighted(&pw, &pw, &w).is_err() || pw.len() < 3);
+        // ICP: hostile model points against a sane scene, and a hostile scene.
+        let good = cloud(50);
+        let scene = IcpTarget::new(
+            good.iter().map(|p| pose().transform_point(*p)).collect(),
+            None,
+        )
+        .unwrap();
+        quick(
+            what,
+            || icp(&pw, &scene, &pose(), &IcpOptions::default()),
+            |r| r.pose,
+        );
+        let t = Instant::now();
+        if let Ok(target) = IcpTarget::new(moved.clone(), None) {
+            assert!(target.normals().iter().all(|n| n.is_finite()));
+            for method in [IcpMethod::PointToPlane, IcpMethod::PointToPoint] {
+                let opts = IcpOptions {
+                    method,
+                    max_iterations: usize::MAX,
+                    ..Default::default()
+                };
+                quick(what, || icp(&good, &target, &pose(), &opts), |r| r.pose);
+            }
+        }
+        assert!(t.elapsed() < QUICK, "{what}: IcpTarget {:?}", t.elapsed());
+    }
+    // ICP: hostile starting poses and options.
+    let good = cloud(50);
+    let scene = IcpTarget::new(
+        good.iter().map(|p| pose().transform_point(*p)).collect(),
+        None,
+    )
+    .unwrap();
+    for init in [
+        Pose::new(DMat3::ZERO, DVec3::new(0.0, 0.0, 700.0)),
+        Pose::new(DMat3::IDENTITY * 1e300, DVec3::new(0.0, 0.0, 700.0)),
+        Pose::new(DMat3::IDENTITY, DVec3::splat(1e300)),
+    ] {
+        assert!(!quick(
+            "ICP init",
+            || icp(&good, &scene, &init, &IcpOptions::default()),
+            |r| r.pose
+        ));
+    }
+    for opts in [
+        IcpOptions {
+            max_correspondence_distance: f64::MAX,
+            ..Default::default()
+        },
+        IcpOptions {
+            kernel: RobustKernel::Huber(f64::NAN),
+            ..Default::default()
+        },
+        IcpOptions {
+            kernel: RobustKernel::Tukey(-1.0),
+            ..Default::default()
+        },
+        IcpOptions {
+            relative_fitness: f64::NAN,
+            ..Default::default()
+        },
+    ] {
+        assert!(!quick(
+            "ICP options",
+            || icp(&good, &scene, &pose(), &opts),
+            |r| r.pose
+        ));
+    }
+    // The iteration cap holds for a huge max_iterations with criteria that never stop.
+    let opts = IcpOptions {
+        max_iterations: usize::MAX,
+        relative_fitness: 0.0,
+        relative_rmse: 0.0,
+        ..Default::default()
+    };
+    quick("ICP cap", || icp(&good, &scene, &pose(), &opts), |r| r.pose);
+}
+
+#[test]
+fn helpers_end_quickly_on_hostile_input() {
+    let t = Instant::now();
+    for m in [
+        DMat3::from_cols_array(&[f64::NAN; 9]),
+        DMat3::from_cols_array(&[1e300; 9]),
+        DMat3::from_cols_array(&[f64::MAX; 9]),
+        DMat3::from_cols_array(&[1e-310; 9]),
+        DMat3::ZERO,
+    ] {
+        let r = pose::nearest_rotation(&m);
+        if r.is_finite() {
+            assert_valid_pose(&Pose::new(r, DVec3::ZERO));
+        }
+    }
+    let r = pose::nearest_rotation(&DMat3::from_cols_array(&[
+        1e300, 0.0, 0.0, 0.0, 2e300, 0.0, 0.0, 0.0, 3e300,
+    ]));
+    assert_valid_pose(&Pose::new(r, DVec3::ZERO));
+    // A continuous symmetry discretised with a subnormal step: capped, not 1e308 rotations.
+    let s = Symmetries::from_bop(&[], &[([0.0, 0.0, 1.0], [0.0, 0.0, 0.0])]).unwrap();
+    let n = s.transformations(f64::MIN_POSITIVE).len();
+    assert!(n <= symmetry::MAX_CONTINUOUS_STEPS, "{n}");
+    // Depth normals from a depth image with huge values.
+    let d = DepthImage::new(4, 4, vec![3e38; 16]).unwrap();
+    if let Ok(n) = normals_from_depth(&d, &Camera::lmo(), None, 2, f64::INFINITY) {
+        assert!(n.iter().all(|v| v.is_finite()));
+    }
+    assert!(t.elapsed() < QUICK);
+}

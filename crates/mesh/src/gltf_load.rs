@@ -16,7 +16,7 @@
 
 use std::path::Path;
 
-use gltf::mesh::Mode;
+use gltf::mesh::{Mode, Semantic};
 
 use crate::error::MeshError;
 use crate::mesh::{Mesh, Texture};
@@ -43,20 +43,151 @@ const IDENTITY: M4 = [
 
 /// Loads a `.gltf` (with external or embedded buffers) or `.glb` file.
 pub fn load_gltf(path: &Path) -> Result<Mesh, MeshError> {
-    let (doc, buffers, images) = gltf::import(path).map_err(|source| MeshError::Gltf {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    convert(&doc, &buffers, &images, path)
+    let bytes = std::fs::read(path).map_err(|e| MeshError::io(path, e))?;
+    let base = path.parent().unwrap_or(Path::new("./"));
+    import(&bytes, Some(base), path)
 }
 
 /// Loads a GLB or self-contained glTF (data URIs) from memory; `path` names it in errors.
 pub fn load_gltf_from_bytes(bytes: &[u8], path: &Path) -> Result<Mesh, MeshError> {
-    let (doc, buffers, images) = gltf::import_slice(bytes).map_err(|source| MeshError::Gltf {
+    import(bytes, None, path)
+}
+
+/// `gltf::import` step by step, with the checks the `gltf` crate leaves out (it panics on
+/// them): attribute accessor indices are checked before its validation runs, relative URIs
+/// must percent-decode to UTF-8, and every buffer must hold its `byteLength`. A panic of the
+/// importer that slips through is turned into an error naming the file.
+fn import(bytes: &[u8], base: Option<&Path>, path: &Path) -> Result<Mesh, MeshError> {
+    let gltf_err = |source| MeshError::Gltf {
         path: path.to_path_buf(),
         source,
-    })?;
-    convert(&doc, &buffers, &images, path)
+    };
+    // A GLB header whose total length is below the header's 12 bytes (the crate subtracts).
+    if let Some(h) = bytes.strip_prefix(b"glTF").filter(|h| h.len() >= 8) {
+        let length = u32::from_le_bytes([h[4], h[5], h[6], h[7]]);
+        if length < 12 || length as usize > bytes.len() {
+            return Err(MeshError::parse(
+                path,
+                "GLB header",
+                format!(
+                    "length {length} is outside 12..={} (the file's size)",
+                    bytes.len()
+                ),
+            ));
+        }
+    }
+    let run = || -> Result<Mesh, MeshError> {
+        let g = gltf::Gltf::from_slice_without_validation(bytes).map_err(gltf_err)?;
+        let gltf::Gltf { document, blob } = g;
+        precheck(document.as_json(), path)?;
+        let doc = gltf::Document::from_json(document.into_json()).map_err(gltf_err)?;
+        let buffers = gltf::import_buffers(&doc, base, blob).map_err(gltf_err)?;
+        for b in doc.buffers() {
+            let have = buffers.get(b.index()).map_or(0, |d| d.0.len());
+            if have < b.length() {
+                return Err(MeshError::parse(
+                    path,
+                    format!("buffer {}", b.index()),
+                    format!("byteLength is {} but the data has {have} bytes", b.length()),
+                ));
+            }
+        }
+        // The crate computes `offset + stride * (count - 1)` unchecked: a count of 0 (the spec
+        // says at least 1) or beyond the buffer data wraps around in release builds.
+        let total: usize = buffers.iter().map(|d| d.0.len()).sum();
+        for a in doc.accessors() {
+            if a.count() == 0 || a.count() > total {
+                return Err(MeshError::parse(
+                    path,
+                    format!("accessor {}", a.index()),
+                    format!(
+                        "count {} is not in 1..={total} (the bytes of buffer data)",
+                        a.count()
+                    ),
+                ));
+            }
+        }
+        let images = gltf::import_images(&doc, base, &buffers).map_err(gltf_err)?;
+        convert(&doc, &buffers, &images, path)
+    };
+    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(run)) {
+        Ok(r) => r,
+        Err(p) => {
+            let msg = p
+                .downcast_ref::<&str>()
+                .map(|s| s.to_string())
+                .or_else(|| p.downcast_ref::<String>().cloned())
+                .unwrap_or_default();
+            Err(MeshError::parse(
+                path,
+                "glTF",
+                format!("the glTF importer failed on this file: {msg}"),
+            ))
+        }
+    }
+}
+
+/// Checks of the raw JSON that `gltf` would otherwise panic on.
+fn precheck(root: &gltf::json::Root, path: &Path) -> Result<(), MeshError> {
+    let n = root.accessors.len();
+    for (mi, m) in root.meshes.iter().enumerate() {
+        for (pi, p) in m.primitives.iter().enumerate() {
+            for (sem, idx) in &p.attributes {
+                if idx.value() >= n {
+                    return Err(MeshError::parse(
+                        path,
+                        format!("mesh {mi} primitive {pi}"),
+                        format!(
+                            "attribute {sem:?} names accessor {} but there are {n} accessors",
+                            idx.value()
+                        ),
+                    ));
+                }
+            }
+        }
+    }
+    let uris = root
+        .buffers
+        .iter()
+        .enumerate()
+        .filter_map(|(i, b)| b.uri.as_deref().map(|u| (format!("buffer {i}"), u)))
+        .chain(
+            root.images
+                .iter()
+                .enumerate()
+                .filter_map(|(i, im)| im.uri.as_deref().map(|u| (format!("image {i}"), u))),
+        );
+    for (at, uri) in uris {
+        if !uri.contains(':') && percent_decode(uri).is_none() {
+            return Err(MeshError::parse(
+                path,
+                at,
+                format!("URI {uri:?} does not percent-decode to UTF-8"),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Percent-decodes a URI (invalid escapes are kept as they are); `None` if the result is not
+/// UTF-8.
+fn percent_decode(s: &str) -> Option<String> {
+    let b = s.as_bytes();
+    let mut out = Vec::with_capacity(b.len());
+    let hex = |c: u8| (c as char).to_digit(16);
+    let mut i = 0;
+    while i < b.len() {
+        if b[i] == b'%' && i + 2 < b.len() {
+            if let (Some(h), Some(l)) = (hex(b[i + 1]), hex(b[i + 2])) {
+                out.push((h * 16 + l) as u8);
+                i += 3;
+                continue;
+            }
+        }
+        out.push(b[i]);
+        i += 1;
+    }
+    String::from_utf8(out).ok()
 }
 
 struct Acc<'a> {
@@ -180,11 +311,40 @@ fn add_mesh(m: &gltf::Mesh, world: &M4, acc: &mut Acc) -> Result<(), MeshError> 
         ) {
             continue;
         }
+        check_accessor_types(&prim, acc.path, &at())?;
         let reader = prim.reader(|b| acc.buffers.get(b.index()).map(|d| &d.0[..]));
+        let pos_accessor = prim
+            .get(&Semantic::Positions)
+            .ok_or_else(|| MeshError::parse(acc.path, at(), "no POSITION attribute"))?;
         let pos: Vec<[f32; 3]> = reader
             .read_positions()
-            .ok_or_else(|| MeshError::parse(acc.path, at(), "no POSITION attribute"))?
+            .ok_or_else(|| unreadable(acc.path, &at(), "POSITION"))?
             .collect();
+        if pos.len() != pos_accessor.count() {
+            return Err(MeshError::parse(
+                acc.path,
+                at(),
+                format!(
+                    "POSITION accessor {} has count {} but its buffer view holds {}",
+                    pos_accessor.index(),
+                    pos_accessor.count(),
+                    pos.len()
+                ),
+            ));
+        }
+        // An attribute that is there but cannot be read is an error, not a missing attribute.
+        for (sem, readable) in [
+            (Semantic::Normals, reader.read_normals().is_some()),
+            (Semantic::TexCoords(0), reader.read_tex_coords(0).is_some()),
+            (Semantic::Colors(0), reader.read_colors(0).is_some()),
+        ] {
+            if prim.get(&sem).is_some() && !readable {
+                return Err(unreadable(acc.path, &at(), &format!("{sem:?}")));
+            }
+        }
+        if prim.indices().is_some() && reader.read_indices().is_none() {
+            return Err(unreadable(acc.path, &at(), "indices"));
+        }
         let base = acc.mesh.positions.len();
         let nv = pos.len();
         for p in &pos {
@@ -251,6 +411,20 @@ fn add_mesh(m: &gltf::Mesh, world: &M4, acc: &mut Acc) -> Result<(), MeshError> 
             Some(it) => it.into_u32().collect(),
             None => (0..nv as u32).collect(),
         };
+        if let Some(a) = prim.indices() {
+            if idx.len() != a.count() {
+                return Err(MeshError::parse(
+                    acc.path,
+                    at(),
+                    format!(
+                        "indices accessor {} has count {} but its buffer view holds {}",
+                        a.index(),
+                        a.count(),
+                        idx.len()
+                    ),
+                ));
+            }
+        }
         if let Some(&bad) = idx.iter().find(|&&i| i as usize >= nv) {
             return Err(MeshError::parse(
                 acc.path,
@@ -283,6 +457,56 @@ fn add_mesh(m: &gltf::Mesh, world: &M4, acc: &mut Acc) -> Result<(), MeshError> 
                 .triangles
                 .push(if flip { [t[0], t[2], t[1]] } else { t });
         }
+    }
+    Ok(())
+}
+
+fn unreadable(path: &Path, at: &str, what: &str) -> MeshError {
+    MeshError::parse(
+        path,
+        at,
+        format!("the {what} accessor cannot be read (no buffer view, or outside its buffer)"),
+    )
+}
+
+/// The `gltf` readers assume these component types and dimensions (they read a `VEC2`
+/// position as `VEC3` in release builds, and panic on other index types): anything else is
+/// an error naming the accessor.
+fn check_accessor_types(prim: &gltf::Primitive, path: &Path, at: &str) -> Result<(), MeshError> {
+    use gltf::accessor::{DataType as T, Dimensions as D};
+    let want: [(Semantic, &[T], &[D]); 4] = [
+        (Semantic::Positions, &[T::F32], &[D::Vec3]),
+        (Semantic::Normals, &[T::F32], &[D::Vec3]),
+        (Semantic::TexCoords(0), &[T::F32, T::U8, T::U16], &[D::Vec2]),
+        (
+            Semantic::Colors(0),
+            &[T::F32, T::U8, T::U16],
+            &[D::Vec3, D::Vec4],
+        ),
+    ];
+    let check = |what: String, a: gltf::Accessor, types: &[T], dims: &[D]| {
+        if types.contains(&a.data_type()) && dims.contains(&a.dimensions()) {
+            Ok(())
+        } else {
+            Err(MeshError::parse(
+                path,
+                at,
+                format!(
+                    "{what} accessor {} is {:?} {:?}, expected one of {types:?} and one of {dims:?}",
+                    a.index(),
+                    a.data_type(),
+                    a.dimensions()
+                ),
+            ))
+        }
+    };
+    for (sem, types, dims) in want {
+        if let Some(a) = prim.get(&sem) {
+            check(format!("{sem:?}"), a, types, dims)?;
+        }
+    }
+    if let Some(a) = prim.indices() {
+        check("indices".into(), a, &[T::U8, T::U16, T::U32], &[D::Scalar])?;
     }
     Ok(())
 }

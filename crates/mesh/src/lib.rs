@@ -30,6 +30,23 @@ pub use ply::{
 };
 pub use util::write_atomic;
 
+/// The ids of every BOP model file `obj_NNNNNN.ply` in `dir`, ascending.
+pub fn model_ids(dir: &Path) -> std::io::Result<Vec<u32>> {
+    let mut ids = Vec::new();
+    for e in std::fs::read_dir(dir)? {
+        let name = e?.file_name().to_string_lossy().to_string();
+        if let Some(id) = name
+            .strip_prefix("obj_")
+            .and_then(|s| s.strip_suffix(".ply"))
+            .and_then(|s| s.parse::<u32>().ok())
+        {
+            ids.push(id);
+        }
+    }
+    ids.sort_unstable();
+    Ok(ids)
+}
+
 /// Loads a mesh, choosing the reader by extension (case-insensitive): `.ply`, `.obj`,
 /// `.gltf`/`.glb`. Anything else is [`MeshError::Unsupported`].
 pub fn load_mesh(path: &Path) -> Result<Mesh, MeshError> {

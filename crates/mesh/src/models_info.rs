@@ -295,18 +295,121 @@ pub fn parse_models_info(
                 });
             }
         }
-        out.insert(
-            id,
-            ModelInfo {
-                diameter,
-                min,
-                size,
-                symmetries_discrete,
-                symmetries_continuous,
-            },
-        );
+        let info = ModelInfo {
+            diameter,
+            min,
+            size,
+            symmetries_discrete,
+            symmetries_continuous,
+        };
+        validate_info(&info, path, key)?;
+        out.insert(id, info);
     }
     Ok(out)
+}
+
+/// Largest `|RᵀR − I|` entry a discrete symmetry's rotation part may have.
+const ROTATION_TOLERANCE: f64 = 1e-3;
+
+fn fmt_values(v: &[f64]) -> String {
+    let s: Vec<String> = v.iter().map(|x| format!("{x}")).collect();
+    format!("[{}]", s.join(", "))
+}
+
+/// `(max |RᵀR − I| entry, det R)` of a row-major 3x3 matrix.
+fn rotation_defect(r: [f64; 9]) -> (f64, f64) {
+    let mut worst = 0.0f64;
+    for i in 0..3 {
+        for j in 0..3 {
+            let d: f64 = (0..3).map(|k| r[3 * k + i] * r[3 * k + j]).sum();
+            let e = (d - if i == j { 1.0 } else { 0.0 }).abs();
+            worst = if e.is_nan() { f64::NAN } else { worst.max(e) };
+        }
+    }
+    let det = r[0] * (r[4] * r[8] - r[5] * r[7]) - r[1] * (r[3] * r[8] - r[5] * r[6])
+        + r[2] * (r[3] * r[7] - r[4] * r[6]);
+    (worst, det)
+}
+
+/// The checks of one parsed entry: a positive finite diameter, a finite box of non-negative
+/// size, discrete symmetries whose rotation part is a rotation, continuous symmetries with a
+/// finite non-zero axis and a finite offset.
+fn validate_info(m: &ModelInfo, path: &Path, key: &str) -> Result<(), ModelsInfoError> {
+    if !(m.diameter > 0.0 && m.diameter.is_finite()) {
+        return Err(field_err(
+            path,
+            key,
+            "diameter",
+            format!("must be positive and finite, got {}", m.diameter),
+        ));
+    }
+    for (k, axis) in ["x", "y", "z"].iter().enumerate() {
+        if !m.min[k].is_finite() {
+            return Err(field_err(
+                path,
+                key,
+                &format!("min_{axis}"),
+                format!("must be finite, got {}", m.min[k]),
+            ));
+        }
+        if !(m.size[k] >= 0.0 && m.size[k].is_finite()) {
+            return Err(field_err(
+                path,
+                key,
+                &format!("size_{axis}"),
+                format!("must be non-negative and finite, got {}", m.size[k]),
+            ));
+        }
+    }
+    for (i, t) in m.symmetries_discrete.iter().enumerate() {
+        let f = format!("symmetries_discrete[{i}]");
+        if t.iter().any(|v| !v.is_finite()) {
+            return Err(field_err(
+                path,
+                key,
+                &f,
+                format!("non-finite value in {}", fmt_values(t)),
+            ));
+        }
+        let r = [t[0], t[1], t[2], t[4], t[5], t[6], t[8], t[9], t[10]];
+        let (defect, det) = rotation_defect(r);
+        if !(defect < ROTATION_TOLERANCE && det > 0.0) {
+            return Err(field_err(
+                path,
+                key,
+                &f,
+                format!(
+                    "the rotation part is not a rotation (max |RᵀR − I| = {defect:.3e}, \
+                     det = {det:.6}): {}",
+                    fmt_values(t)
+                ),
+            ));
+        }
+    }
+    for (i, c) in m.symmetries_continuous.iter().enumerate() {
+        let f = format!("symmetries_continuous[{i}]");
+        let norm = (c.axis[0].powi(2) + c.axis[1].powi(2) + c.axis[2].powi(2)).sqrt();
+        if !(norm > 1e-12 && norm.is_finite()) {
+            return Err(field_err(
+                path,
+                key,
+                &format!("{f}.axis"),
+                format!(
+                    "must be a finite non-zero vector, got {}",
+                    fmt_values(&c.axis)
+                ),
+            ));
+        }
+        if c.offset.iter().any(|v| !v.is_finite()) {
+            return Err(field_err(
+                path,
+                key,
+                &format!("{f}.offset"),
+                format!("must be finite, got {}", fmt_values(&c.offset)),
+            ));
+        }
+    }
+    Ok(())
 }
 
 /// Reads `models_info.json`.

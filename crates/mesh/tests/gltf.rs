@@ -169,3 +169,24 @@ fn malformed_gltf() {
     // Not JSON at all.
     assert!(load_gltf_from_bytes(b"{\"asset\":", Path::new("x.gltf")).is_err());
 }
+
+#[test]
+fn fuzz_regressions_are_errors_naming_the_file() {
+    // Attributes naming accessors that do not exist (the fuzzer renamed "accessors").
+    let input = include_bytes!("../../fuzz/regressions/gltf/accessor-index-out-of-range.bin");
+    let e = load_gltf_from_bytes(input, Path::new("bad.gltf")).expect_err("must be refused");
+    assert!(e.to_string().contains("bad.gltf"), "{e}");
+}
+
+#[test]
+fn vec2_positions_are_refused_not_misread() {
+    // Release builds of the `gltf` crate read a VEC2 POSITION accessor as VEC3 (garbage
+    // positions, accepted); debug builds panic. Both must be an error naming the accessor.
+    let input = include_bytes!("../../fuzz/regressions/gltf/vec2-positions-read-as-vec3.bin");
+    let e = load_gltf_from_bytes(input, Path::new("vec2.glb")).expect_err("must be refused");
+    let s = e.to_string();
+    assert!(
+        s.contains("vec2.glb") && s.contains("Positions accessor 0 is F32 Vec2"),
+        "{s}"
+    );
+}

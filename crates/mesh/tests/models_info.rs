@@ -169,3 +169,54 @@ fn from_mesh_box() {
     assert!((info.diameter - 13.0).abs() < 1e-9);
     assert!(info.symmetries_discrete.is_empty());
 }
+
+#[test]
+fn invalid_values_are_refused_naming_file_key_and_value() {
+    let entry = |diameter: &str, extra: &str| {
+        format!(
+            r#"{{"7":{{"diameter":{diameter},"min_x":-1,"min_y":-2,"min_z":-3,"size_x":2,"size_y":4,"size_z":6{extra}}}}}"#
+        )
+    };
+    // A negative diameter made `dpod eval` report perfect scores.
+    expect_err(
+        &entry("-5", ""),
+        &["mi.json", "object 7", "diameter", "positive", "-5"],
+    );
+    expect_err(&entry("0", ""), &["object 7", "diameter", "got 0"]);
+    let negative_size = r#"{"7":{"diameter":3,"min_x":-1,"min_y":-2,"min_z":-3,"size_x":2,"size_y":-4,"size_z":6}}"#;
+    expect_err(negative_size, &["object 7", "size_y", "non-negative", "-4"]);
+    // 1.05 · identity is not a rotation.
+    expect_err(
+        &entry(
+            "3",
+            r#","symmetries_discrete":[[1.05,0,0,0,0,1.05,0,0,0,0,1.05,0,0,0,0,1]]"#,
+        ),
+        &[
+            "object 7",
+            "symmetries_discrete[0]",
+            "not a rotation",
+            "1.05",
+        ],
+    );
+    // A reflection (det -1) is not a rotation either.
+    expect_err(
+        &entry(
+            "3",
+            r#","symmetries_discrete":[[-1,0,0,0,0,1,0,0,0,0,1,0,0,0,0,1]]"#,
+        ),
+        &["symmetries_discrete[0]", "det = -1"],
+    );
+    expect_err(
+        &entry(
+            "3",
+            r#","symmetries_continuous":[{"axis":[0,0,0],"offset":[0,0,0]}]"#,
+        ),
+        &["symmetries_continuous[0].axis", "non-zero", "[0, 0, 0]"],
+    );
+    // Valid symmetries pass.
+    let ok = entry(
+        "3",
+        r#","symmetries_discrete":[[-1,0,0,0,0,-1,0,0,0,0,1,0,0,0,0,1]],"symmetries_continuous":[{"axis":[0,0,2],"offset":[0,0,0]}]"#,
+    );
+    assert!(parse_models_info(&ok, Path::new("mi.json")).is_ok());
+}

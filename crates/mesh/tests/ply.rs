@@ -459,3 +459,33 @@ fn random_mutations_never_panic() {
         }
     }
 }
+
+#[test]
+fn huge_counts_in_the_header_fail_fast_without_allocating() {
+    // 4 billion vertices (and faces) claimed, a few bytes given: an error, at once, naming the
+    // file, the element and the position, without reserving 4 billion entries first.
+    for format in ["ascii", "binary_little_endian"] {
+        let text = format!(
+            "ply\nformat {format} 1.0\nelement vertex 4294967295\nproperty float x\n\
+             property float y\nproperty float z\nelement face 4294967295\n\
+             property list uchar int vertex_indices\nend_header\n0 0 0\n"
+        );
+        let t = std::time::Instant::now();
+        let e = load_ply_from_bytes(text.as_bytes(), Path::new("huge.ply")).unwrap_err();
+        assert!(
+            t.elapsed().as_secs_f64() < 1.0,
+            "{format}: took {:?}",
+            t.elapsed()
+        );
+        let s = e.to_string();
+        assert!(
+            s.contains("huge.ply") && s.contains("element vertex[") && s.contains("end of file"),
+            "{format}: {s}"
+        );
+    }
+    // An element with a count but no properties holds no bytes: nothing is read or allocated.
+    let text = "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n\
+                property float z\nelement blob 18446744073709551615\nend_header\n0 0 0\n1 0 0\n0 1 0\n";
+    let m = load_ply_from_bytes(text.as_bytes(), Path::new("blob.ply")).expect("empty element");
+    assert_eq!(m.vertex_count(), 3);
+}

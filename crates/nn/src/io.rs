@@ -20,13 +20,22 @@ type Entry = (Vec<usize>, Result<Vec<f32>, String>);
 impl TensorFile {
     /// Reads and parses `path`.
     pub fn load(path: impl AsRef<Path>) -> Result<Self> {
+        let path = path.as_ref();
+        let bytes = std::fs::read(path).map_err(|e| NnError::Io {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })?;
+        Self::from_bytes(&bytes, path)
+    }
+
+    /// Parses the bytes of a safetensors file; `path` names it in errors.
+    pub fn from_bytes(bytes: &[u8], path: impl AsRef<Path>) -> Result<Self> {
         let path = path.as_ref().to_path_buf();
         let io = |message: String| NnError::Io {
             path: path.display().to_string(),
             message,
         };
-        let bytes = std::fs::read(&path).map_err(|e| io(e.to_string()))?;
-        let st = SafeTensors::deserialize(&bytes)
+        let st = SafeTensors::deserialize(bytes)
             .map_err(|e| io(format!("not a safetensors file: {e}")))?;
         let mut tensors = BTreeMap::new();
         for (name, view) in st.tensors() {

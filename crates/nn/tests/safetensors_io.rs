@@ -259,3 +259,32 @@ fn mobilenet_v2_features_in_one_submission_match_cpu() {
         }
     }
 }
+
+#[test]
+fn from_bytes_matches_load_and_names_the_file() {
+    let dir = std::env::temp_dir().join(format!("dpod-nn-from-bytes-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let p = dir.join("two.safetensors");
+    save(
+        &p,
+        &[("a", &[2, 2], &[1.0, 2.0, 3.0, 4.0]), ("b", &[1], &[5.0])],
+    )
+    .unwrap();
+    let bytes = std::fs::read(&p).unwrap();
+    let f = TensorFile::from_bytes(&bytes, "mem.safetensors").unwrap();
+    assert_eq!(
+        f.get("a").unwrap(),
+        (&[2usize, 2][..], &[1.0f32, 2.0, 3.0, 4.0][..])
+    );
+    assert_eq!(
+        f.names().collect::<Vec<_>>(),
+        TensorFile::load(&p).unwrap().names().collect::<Vec<_>>()
+    );
+    for cut in [0, 7, 8, bytes.len() / 2, bytes.len() - 1] {
+        let e = TensorFile::from_bytes(&bytes[..cut], "cut.safetensors")
+            .err()
+            .expect("truncated");
+        assert!(e.to_string().contains("cut.safetensors"), "{e}");
+    }
+    let _ = std::fs::remove_dir_all(dir);
+}

@@ -140,8 +140,10 @@ pub(crate) fn stats_from(full: BoxAcc, visible: BoxAcc) -> InstanceStats {
         bbox_visib: visible.bbox(),
         px_count_all: full.count(),
         px_count_visib: visib,
+        // The full silhouette comes from a render of its own, which can miss a pixel or two
+        // that the scene render covers: a fraction, so at most 1.
         visib_fract: if full.count() > 0 {
-            visib as f64 / full.count() as f64
+            (visib as f64 / full.count() as f64).min(1.0)
         } else {
             0.0
         },

@@ -133,6 +133,40 @@ fn tight_box(mesh: &Mesh, pose: &Pose, k: &Intrinsics) -> [f64; 4] {
     [lo[0], lo[1], hi[0] - lo[0], hi[1] - lo[1]]
 }
 
+/// Checks the ranges shared by the samplers: a positive image side, finite intrinsics with
+/// positive focal lengths, a non-empty camera image, `0 < near <= far` (finite).
+pub(crate) fn check_ranges(
+    side: u32,
+    k: &Intrinsics,
+    image_size: (u32, u32),
+    distance: (f64, f64),
+) -> Result<(), SynthError> {
+    if side == 0 {
+        return Err(SynthError::Config("the image side is 0 pixels".into()));
+    }
+    if !([k.fx, k.fy].iter().all(|f| f.is_finite() && *f > 0.0)
+        && k.cx.is_finite()
+        && k.cy.is_finite())
+    {
+        return Err(SynthError::Config(format!(
+            "intrinsics {k:?} must be finite with fx, fy > 0"
+        )));
+    }
+    if image_size.0 == 0 || image_size.1 == 0 {
+        return Err(SynthError::Config(format!(
+            "camera image size {} × {} must be positive",
+            image_size.0, image_size.1
+        )));
+    }
+    let (near, far) = distance;
+    if !(near.is_finite() && far.is_finite() && near > 0.0 && near <= far) {
+        return Err(SynthError::Config(format!(
+            "distance [{near}, {far}] mm must be finite with 0 < near <= far"
+        )));
+    }
+    Ok(())
+}
+
 /// A random light from the camera's side (direction, grey level, ambient term).
 pub(crate) fn random_light(rng: &mut impl Rng) -> Light {
     Light {
@@ -172,8 +206,35 @@ impl CropSampler {
                 models.len()
             )));
         }
-        if config.size == 0 || config.distance.0 <= 0.0 || config.distance.1 < config.distance.0 {
-            return Err(SynthError::Config(format!("invalid config {config:?}")));
+        check_ranges(
+            config.size,
+            &config.intrinsics,
+            config.image_size,
+            config.distance,
+        )?;
+        // The depth modality draws holes of up to a sixth of the crop side.
+        if config.modality == Modality::Depth && config.size < 12 {
+            return Err(SynthError::Config(format!(
+                "crop size {} is below 12 pixels, too small for depth crops",
+                config.size
+            )));
+        }
+        let c = &config;
+        if !(c.box_jitter.is_finite() && (0.0..1.0).contains(&c.box_jitter)) {
+            return Err(SynthError::Config(format!(
+                "box_jitter must be in [0, 1), not {}",
+                c.box_jitter
+            )));
+        }
+        for (name, v) in [
+            ("occluder_probability", c.occluder_probability),
+            ("max_occlusion", c.max_occlusion),
+        ] {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(SynthError::Config(format!(
+                    "{name} must be in [0, 1], not {v}"
+                )));
+            }
         }
         config.rotations.validate().map_err(SynthError::Config)?;
         let refs: Vec<&Mesh> = models.iter().map(|m| &m.mesh).collect();

@@ -13,7 +13,7 @@ use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::crops::random_light;
+use crate::crops::{check_ranges, random_light};
 use crate::{photometric, random_rotation, Backgrounds, Photometric, SynthError, SynthModel};
 
 /// Sampling ranges of [`SceneSampler`].
@@ -76,16 +76,21 @@ impl SceneSampler {
             return Err(SynthError::Config("no models".into()));
         }
         let c = &config;
-        if c.width == 0
-            || c.height == 0
-            || c.image_size.0 == 0
-            || c.image_size.1 == 0
-            || c.max_objects == 0
+        check_ranges(
+            c.width.min(c.height),
+            &c.intrinsics,
+            c.image_size,
+            c.distance,
+        )?;
+        if c.max_objects == 0
             || c.supersample == 0
-            || c.distance.0 <= 0.0
-            || c.distance.1 < c.distance.0
+            || !(0.0..=1.0).contains(&c.min_visible_fraction)
         {
-            return Err(SynthError::Config(format!("invalid scene config {c:?}")));
+            return Err(SynthError::Config(format!(
+                "max_objects {}, supersample {} must be positive and min_visible_fraction {} in \
+                 [0, 1]",
+                c.max_objects, c.supersample, c.min_visible_fraction
+            )));
         }
         let refs: Vec<&Mesh> = models.iter().map(|m| &m.mesh).collect();
         let store = MeshStore::new(&ctx, &refs)?;

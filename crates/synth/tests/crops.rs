@@ -133,3 +133,26 @@ fn an_invalid_view_sphere_is_refused() {
         .to_string();
     assert!(err.contains("elevation"), "{err}");
 }
+
+#[test]
+fn sampler_ranges_that_would_panic_are_refused() {
+    let ctx = dpod_gpu::GpuContext::shared().expect("a GPU adapter (lavapipe in CI) is required");
+    type Edit = fn(&mut CropSamplerConfig);
+    let cases: [(&str, Edit); 6] = [
+        ("distance", |c| c.distance = (400.0, f64::NAN)),
+        ("distance", |c| c.distance = (400.0, f64::INFINITY)),
+        ("box_jitter", |c| c.box_jitter = -0.1),
+        ("occluder_probability", |c| c.occluder_probability = 2.0),
+        ("max_occlusion", |c| c.max_occlusion = f64::NAN),
+        ("intrinsics", |c| c.intrinsics.fx = 0.0),
+    ];
+    for (key, edit) in cases {
+        let mut cfg = CropSamplerConfig::default();
+        edit(&mut cfg);
+        let err = CropSampler::new(ctx.clone(), vec![model()], Backgrounds::procedural(), cfg)
+            .err()
+            .unwrap_or_else(|| panic!("{key} accepted"))
+            .to_string();
+        assert!(err.contains(key), "{key}: {err}");
+    }
+}

@@ -24,6 +24,50 @@ pub struct Checkpoint {
     pub adam: Vec<(String, Vec<f32>, Vec<f32>)>,
 }
 
+/// The step a checkpoint (of a CENet or a detector run) holds, read from its header alone.
+pub fn checkpoint_step(path: &Path) -> Result<u64, TrainError> {
+    use std::io::Read;
+    let mut f = std::fs::File::open(path).map_err(|e| TrainError::io(path, e))?;
+    let mut len = [0u8; 8];
+    f.read_exact(&mut len)
+        .map_err(|e| TrainError::io(path, format!("not a safetensors file: {e}")))?;
+    let len = u64::from_le_bytes(len);
+    if len > 100_000_000 {
+        return Err(TrainError::io(
+            path,
+            format!("not a safetensors file (header of {len} bytes)"),
+        ));
+    }
+    let mut header = vec![0u8; len as usize];
+    f.read_exact(&mut header)
+        .map_err(|e| TrainError::io(path, format!("not a safetensors file: {e}")))?;
+    let json: serde_json::Value = serde_json::from_slice(&header)
+        .map_err(|e| TrainError::io(path, format!("safetensors header: {e}")))?;
+    json.get("__metadata__")
+        .and_then(|m| m.get(STEP_KEY))
+        .and_then(|s| s.as_str())
+        .and_then(|s| s.parse().ok())
+        .ok_or_else(|| TrainError::io(path, format!("no {STEP_KEY:?} in the metadata")))
+}
+
+/// Whether a run configured by `cfg_json` may resume from a checkpoint written under
+/// `ckpt_json`: the same config, or one that differs only in `steps` (extending or shortening a
+/// run; the caller checks that the new `steps` is not below the checkpoint's step).
+pub(crate) fn same_config_but_steps(ckpt_json: &str, cfg_json: &str) -> bool {
+    if ckpt_json == cfg_json {
+        return true;
+    }
+    let parse = |s: &str| -> Option<serde_json::Value> {
+        let mut v: serde_json::Value = serde_json::from_str(s).ok()?;
+        v.as_object_mut()?.remove("steps")?;
+        Some(v)
+    };
+    match (parse(ckpt_json), parse(cfg_json)) {
+        (Some(a), Some(b)) => a == b,
+        _ => false,
+    }
+}
+
 fn f32_bytes(d: &[f32]) -> Vec<u8> {
     d.iter().flat_map(|v| v.to_le_bytes()).collect()
 }

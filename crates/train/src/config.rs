@@ -92,6 +92,57 @@ impl Default for SamplerConfig {
     }
 }
 
+impl CameraConfig {
+    /// Finite intrinsics with positive focal lengths and a non-empty image; `name` is the
+    /// config key the errors name.
+    pub fn validate(&self, name: &str) -> Result<(), String> {
+        if !([self.fx, self.fy].iter().all(|f| f.is_finite() && *f > 0.0)
+            && self.cx.is_finite()
+            && self.cy.is_finite())
+        {
+            return Err(format!(
+                "{name}: fx {}, fy {}, cx {}, cy {} must be finite with fx, fy > 0",
+                self.fx, self.fy, self.cx, self.cy
+            ));
+        }
+        if self.width == 0 || self.height == 0 {
+            return Err(format!(
+                "{name}: the image size {} × {} must be positive",
+                self.width, self.height
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// A distance range `[near, far]` in mm: finite, `0 < near <= far`.
+pub(crate) fn check_distance(name: &str, d: [f64; 2]) -> Result<(), String> {
+    if !(d.iter().all(|v| v.is_finite()) && d[0] > 0.0 && d[1] >= d[0]) {
+        return Err(format!(
+            "{name} must be [near, far] mm with 0 < near <= far, finite, not [{}, {}]",
+            d[0], d[1]
+        ));
+    }
+    Ok(())
+}
+
+/// The learning-rate schedule and weight decay: `lr_gamma` positive and finite, milestones
+/// ascending, `weight_decay` finite and >= 0.
+pub(crate) fn check_schedule(gamma: f64, milestones: &[u64], decay: f64) -> Result<(), String> {
+    if !(gamma.is_finite() && gamma > 0.0) {
+        return Err(format!("lr_gamma must be positive and finite, not {gamma}"));
+    }
+    if milestones.windows(2).any(|w| w[0] > w[1]) {
+        return Err(format!(
+            "lr_milestones must be ascending, not {milestones:?}"
+        ));
+    }
+    if !(decay.is_finite() && decay >= 0.0) {
+        return Err(format!("weight_decay must be finite and >= 0, not {decay}"));
+    }
+    Ok(())
+}
+
 fn default_gamma() -> f64 {
     0.1
 }
@@ -198,20 +249,40 @@ impl TrainConfig {
             );
         }
         if self.batch_size == 0 {
-            return Err("batch_size must be at least 1".into());
+            return Err("batch_size must be at least 1, not 0".into());
         }
         if self.steps == 0 {
-            return Err("steps must be at least 1".into());
+            return Err("steps must be at least 1, not 0".into());
         }
         if !(self.lr.is_finite() && self.lr > 0.0) {
-            return Err(format!("lr {} must be positive", self.lr));
+            return Err(format!("lr must be positive and finite, not {}", self.lr));
+        }
+        check_schedule(self.lr_gamma, &self.lr_milestones, self.weight_decay)?;
+        if !(self.alpha.is_finite() && self.alpha >= 0.0) {
+            return Err(format!("alpha must be finite and >= 0, not {}", self.alpha));
         }
         if self.validation_every == 0 || self.checkpoint_every == 0 {
             return Err("validation_every and checkpoint_every must be at least 1".into());
         }
-        let d = self.sampler.distance;
-        if !(d[0] > 0.0 && d[1] >= d[0]) {
-            return Err(format!("sampler.distance {d:?} must be 0 < near <= far"));
+        if self.validation_samples == 0 {
+            return Err("validation_samples must be at least 1, not 0".into());
+        }
+        let s = &self.sampler;
+        s.camera.validate("sampler.camera")?;
+        check_distance("sampler.distance", s.distance)?;
+        if !(s.box_jitter.is_finite() && (0.0..1.0).contains(&s.box_jitter)) {
+            return Err(format!(
+                "sampler.box_jitter must be in [0, 1), not {}",
+                s.box_jitter
+            ));
+        }
+        for (name, v) in [
+            ("sampler.occluder_probability", s.occluder_probability),
+            ("sampler.max_occlusion", s.max_occlusion),
+        ] {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(format!("{name} must be in [0, 1], not {v}"));
+            }
         }
         self.sampler
             .rotations
@@ -283,6 +354,35 @@ mod tests {
         let mut bad = c.clone();
         bad.batch_size = 0;
         assert!(bad.validate().unwrap_err().contains("batch_size"));
+        let refused = |edit: &dyn Fn(&mut TrainConfig), key: &str| {
+            let mut bad = c.clone();
+            edit(&mut bad);
+            let e = bad.validate().unwrap_err();
+            assert!(e.contains(key), "{key}: {e}");
+        };
+        refused(
+            &|c| c.lr = f64::NAN,
+            "lr must be positive and finite, not NaN",
+        );
+        refused(&|c| c.lr_gamma = -1.0, "lr_gamma");
+        refused(&|c| c.weight_decay = f64::INFINITY, "weight_decay");
+        refused(&|c| c.alpha = f64::NAN, "alpha");
+        refused(&|c| c.validation_samples = 0, "validation_samples");
+        refused(
+            &|c| c.sampler.distance = [100.0, f64::NAN],
+            "sampler.distance",
+        );
+        refused(&|c| c.sampler.box_jitter = -0.1, "sampler.box_jitter");
+        refused(
+            &|c| c.sampler.occluder_probability = 1.5,
+            "sampler.occluder_probability",
+        );
+        refused(
+            &|c| c.sampler.max_occlusion = f64::NAN,
+            "sampler.max_occlusion",
+        );
+        refused(&|c| c.sampler.camera.fx = 0.0, "sampler.camera");
+        refused(&|c| c.lr_milestones = vec![50, 10], "lr_milestones");
         let typo = json.replace("\"batch_size\"", "\"batchsize\"");
         assert!(serde_json::from_str::<TrainConfig>(&typo).is_err());
     }

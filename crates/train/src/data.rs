@@ -51,20 +51,7 @@ pub fn load_synth_models(dir: &Path, ids: &[u32]) -> Result<Vec<LoadedModel>, Tr
 
 /// Every `obj_NNNNNN.ply` id in `dir`, ascending.
 pub(crate) fn model_ids(dir: &Path) -> Result<Vec<u32>, TrainError> {
-    let mut ids = Vec::new();
-    for e in std::fs::read_dir(dir).map_err(|e| TrainError::io(dir, e))? {
-        let e = e.map_err(|e| TrainError::io(dir, e))?;
-        let name = e.file_name().to_string_lossy().to_string();
-        if let Some(id) = name
-            .strip_prefix("obj_")
-            .and_then(|s| s.strip_suffix(".ply"))
-            .and_then(|s| s.parse::<u32>().ok())
-        {
-            ids.push(id);
-        }
-    }
-    ids.sort_unstable();
-    Ok(ids)
+    dpod_mesh::model_ids(dir).map_err(|e| TrainError::io(dir, e))
 }
 
 /// The crop sampler settings of a run.

@@ -146,21 +146,63 @@ impl DetectTrainConfig {
         if self.objects.is_empty() {
             return Err("no objects".into());
         }
-        if self.batch_size == 0 || self.steps == 0 {
-            return Err("batch_size and steps must be positive".into());
+        if self.batch_size == 0 {
+            return Err("batch_size must be at least 1, not 0".into());
+        }
+        if self.steps == 0 {
+            return Err("steps must be at least 1, not 0".into());
         }
         if !(self.lr > 0.0 && self.lr.is_finite()) {
-            return Err(format!("lr {} must be positive", self.lr));
+            return Err(format!("lr must be positive and finite, not {}", self.lr));
         }
+        crate::config::check_schedule(self.lr_gamma, &self.lr_milestones, self.weight_decay)?;
         if self.validation_every == 0 || self.checkpoint_every == 0 {
             return Err("validation_every and checkpoint_every must be positive".into());
+        }
+        if self.validation_samples == 0 {
+            return Err("validation_samples must be at least 1, not 0".into());
         }
         if self.anchor_images == 0 {
             return Err("anchor_images must be positive".into());
         }
+        let n = &self.network;
+        if n.input_width == 0
+            || n.input_height == 0
+            || !n.input_width.is_multiple_of(32)
+            || !n.input_height.is_multiple_of(32)
+        {
+            return Err(format!(
+                "network.input_width × input_height must be positive multiples of 32, not {} × {}",
+                n.input_width, n.input_height
+            ));
+        }
+        if n.widths.iter().any(|&w| w == 0 || !w.is_multiple_of(4)) {
+            return Err(format!(
+                "network.widths must be positive multiples of 4, not {:?}",
+                n.widths
+            ));
+        }
         let s = &self.scenes;
-        if !(s.distance[0] > 0.0 && s.distance[1] >= s.distance[0]) {
-            return Err(format!("scene distance {:?}", s.distance));
+        s.camera.validate("scenes.camera")?;
+        crate::config::check_distance("scenes.distance", s.distance)?;
+        if s.max_objects == 0 || s.max_objects > dpod_render::MAX_INSTANCES_PER_VIEW {
+            return Err(format!(
+                "scenes.max_objects must be in 1..={}, not {}",
+                dpod_render::MAX_INSTANCES_PER_VIEW,
+                s.max_objects
+            ));
+        }
+        if !(0.0..=1.0).contains(&s.min_visible_fraction) {
+            return Err(format!(
+                "scenes.min_visible_fraction must be in [0, 1], not {}",
+                s.min_visible_fraction
+            ));
+        }
+        if !(1..=4).contains(&s.supersample) {
+            return Err(format!(
+                "scenes.supersample must be in 1..=4, not {}",
+                s.supersample
+            ));
         }
         Ok(())
     }
@@ -402,9 +444,13 @@ pub fn train_detector(
     let (weights, start, adam, mut rows) = if opts.resume {
         let (w, (extra, meta)) =
             DetectorWeights::load_with(&ckpt_path, &[M_PREFIX, V_PREFIX]).map_err(detect_err)?;
-        if meta.get(TRAIN_CONFIG_KEY) != Some(&cfg_json) {
+        let same = meta
+            .get(TRAIN_CONFIG_KEY)
+            .is_some_and(|c| crate::checkpoint::same_config_but_steps(c, &cfg_json));
+        if !same {
             return Err(TrainError::Config(format!(
-                "{} was written by a different config; resume needs the same one",
+                "{} was written by a different config; resume needs the same one (only steps \
+                 may change)",
                 ckpt_path.display()
             )));
         }
@@ -412,6 +458,7 @@ pub fn train_detector(
             .get(STEP_KEY)
             .and_then(|s| s.parse().ok())
             .ok_or_else(|| TrainError::io(&ckpt_path, "no step in the metadata"))?;
+        crate::trainer::check_resume_steps(cfg.steps, step, &ckpt_path)?;
         let mut adam = Vec::new();
         for (k, (_, m)) in &extra {
             if let Some(n) = k.strip_prefix(M_PREFIX) {

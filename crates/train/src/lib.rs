@@ -27,7 +27,7 @@ mod log;
 mod trainer;
 mod validate;
 
-pub use checkpoint::Checkpoint;
+pub use checkpoint::{checkpoint_step, Checkpoint};
 pub use config::{CameraConfig, SamplerConfig, TrainConfig};
 pub use data::{load_synth_models, sampler_config};
 pub use detect::{

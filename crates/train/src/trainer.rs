@@ -10,6 +10,7 @@ use dpod_nn::AdamConfig;
 use dpod_synth::{Backgrounds, CropSample, CropSampler};
 use glam::DVec3;
 
+use crate::checkpoint::same_config_but_steps;
 use crate::data::{load_synth_models, model_ids, sampler_config};
 use crate::validate::ValidationObject;
 use crate::{validate, Checkpoint, LogRow, TrainConfig, TrainError, TrainLog, ValidationMetrics};
@@ -24,7 +25,9 @@ const ADD_POINTS: usize = 2000;
 pub struct TrainOptions {
     /// The run's output folder (created).
     pub out: PathBuf,
-    /// Continue from `out/checkpoint.safetensors` (the config must be the same).
+    /// Continue from `out/checkpoint.safetensors`. The config must be the same except for
+    /// `steps`, which may extend the run (or end it early, not before the checkpoint's step);
+    /// the learning-rate milestones stay those of the config.
     pub resume: bool,
     /// Stop after this step, as if killed there: nothing is saved beyond the last scheduled
     /// checkpoint (tests of resuming). The config's `steps` still defines the schedule.
@@ -112,12 +115,14 @@ pub fn train(
     // The network: fresh, pretrained encoder, or the checkpoint.
     let (weights, start, adam_state, mut log) = if opts.resume {
         let ck = Checkpoint::load(&ckpt_path)?;
-        if ck.train_config != cfg_json {
+        if !same_config_but_steps(&ck.train_config, &cfg_json) {
             return Err(TrainError::Config(format!(
-                "{} was written by a different config; resume needs the same one",
+                "{} was written by a different config; resume needs the same one (only steps \
+                 may change)",
                 ckpt_path.display()
             )));
         }
+        check_resume_steps(cfg.steps, ck.step, &ckpt_path)?;
         let mut log = if log_path.exists() {
             TrainLog::load(&log_path)?
         } else {
@@ -272,6 +277,18 @@ pub fn train(
         validation: last_val,
         model,
     })
+}
+
+/// A resumed run may end at any step from its checkpoint's on, not before.
+pub(crate) fn check_resume_steps(steps: u64, ck_step: u64, ckpt: &Path) -> Result<(), TrainError> {
+    if steps < ck_step {
+        return Err(TrainError::Config(format!(
+            "steps {steps} is below step {ck_step} of {}: a resumed run can only continue \
+             (ask for at least {ck_step} steps)",
+            ckpt.display()
+        )));
+    }
+    Ok(())
 }
 
 fn save_checkpoint(
