@@ -94,11 +94,7 @@ pub(crate) fn check_init_pose(p: &crate::Pose) -> Result<crate::Pose> {
         return Err(GeomError::OutOfRange("initial pose translation"));
     }
     let r = p.r;
-    let dev = (r.transpose() * r - glam::DMat3::IDENTITY)
-        .to_cols_array()
-        .iter()
-        .fold(0.0f64, |a, v| a.max(v.abs()));
-    if !(dev < 1.5e-2 && r.determinant() > 0.0) {
+    if !(orthonormality_defect(&r) < 1.5e-2 && r.determinant() > 0.0) {
         return Err(GeomError::InvalidOption(
             "initial pose: R is not a rotation matrix",
         ));
@@ -117,9 +113,13 @@ pub(crate) fn check_init_pose(p: &crate::Pose) -> Result<crate::Pose> {
 
 /// Whether `r` is a proper rotation: finite, orthonormal and det +1 within `tol`.
 pub(crate) fn is_rotation(r: &glam::DMat3, tol: f64) -> bool {
-    let dev = (r.transpose() * *r - glam::DMat3::IDENTITY)
+    r.is_finite() && orthonormality_defect(r) < tol && (r.determinant() - 1.0).abs() < tol
+}
+
+/// max |RᵀR − I| over the entries.
+fn orthonormality_defect(r: &glam::DMat3) -> f64 {
+    (r.transpose() * *r - glam::DMat3::IDENTITY)
         .to_cols_array()
         .iter()
-        .fold(0.0f64, |a, v| a.max(v.abs()));
-    r.is_finite() && dev < tol && (r.determinant() - 1.0).abs() < tol
+        .fold(0.0f64, |a, v| a.max(v.abs()))
 }
