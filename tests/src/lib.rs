@@ -41,3 +41,4 @@ pub fn load_models(root: &std::path::Path, ids: &[u32]) -> Vec<dpod_mesh::Mesh> 
         })
         .collect()
 }
+pub mod multiview_scene;

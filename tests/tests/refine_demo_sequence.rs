@@ -2,8 +2,10 @@
 //! scene of the demo object seen by 6 cameras (cam_R_w2c / cam_t_w2c written), per-view poses
 //! from the shipped CENet with PnP-RANSAC, then joint refinement in sets of 2 views from the
 //! same CENet's predictions. The refined poses must be closer to the ground truth: mean ADD at
-//! most 0.8 × the per-view estimates' (measured: 32.7 → 23.4 mm; two of the three sets reach
-//! 1.6 and 16.9 mm, the third converges from its worse view's pose to 51.8 mm).
+//! most 0.8 × the per-view estimates' (measured: 32.7 → 23.1 mm; one set reaches 1.7 mm in
+//! both views, the other two do not lower eq. 7's score in both of their views and keep
+//! their per-view estimates, `RefineConfig::require_majority`; without that rule one of them
+//! reached 16.9 mm and the other converged from its worse view's pose to 51.8 mm).
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 

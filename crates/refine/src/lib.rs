@@ -6,7 +6,9 @@ mod multiview;
 pub mod robust;
 mod sampling;
 
-pub use multiview::{MultiViewRefiner, RefineConfig, RefineResult, RefineView};
+pub use multiview::{
+    MultiViewRefiner, RefineConfig, RefineResult, RefineView, DEFAULT_MESH_TOLERANCE,
+};
 pub use sampling::{sample_views, ViewSampling};
 
 use dpod_geometry::{icp, IcpOptions, IcpTarget, Pose};

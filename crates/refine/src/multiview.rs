@@ -5,7 +5,7 @@
 //! silhouette — with the symmetry transform T_s recomputed per view after each iteration; the
 //! reference frame is chosen by eq. 7.
 use dpod_geometry::{NocsFrame, Pose, Symmetries};
-use dpod_render::soft::{SoftMesh, SoftParams, SoftRasterizer, SoftView};
+use dpod_render::soft::{SoftFrame, SoftMesh, SoftParams, SoftRasterizer, SoftView};
 use dpod_render::Intrinsics;
 use glam::{DMat3, DVec3};
 
@@ -49,6 +49,11 @@ pub struct RefineConfig {
     /// Predicted-mask threshold for the foreground indicator.
     pub mask_threshold: f32,
     pub soft: SoftParams,
+    /// Report the refined pose only if it explains the predictions better (eq. 7's loss over
+    /// IoU, per view) than the starting pose (the reference's, carried into every view) in a
+    /// majority of the views; otherwise every view keeps its initial pose, so that the poor
+    /// predictions of one view cannot pull the estimates away.
+    pub require_majority: bool,
 }
 
 impl Default for RefineConfig {
@@ -64,6 +69,7 @@ impl Default for RefineConfig {
             robust_scale: 0.02,
             mask_threshold: 0.5,
             soft: SoftParams::default(),
+            require_majority: true,
         }
     }
 }
@@ -79,12 +85,22 @@ pub struct RefineResult {
     /// Loss of eq. 6 before and after.
     pub initial_loss: f64,
     pub final_loss: f64,
+    /// Whether `poses` is the refined pose; `false` when [`RefineConfig::require_majority`]
+    /// kept the initial ones.
+    pub accepted: bool,
 }
+
+/// The refiner renders a simplified copy of the model whose distance from the original is at
+/// most this fraction of the object's diameter (0.3 %: a third of a pixel when the object
+/// spans 128 px), see [`MultiViewRefiner::with_mesh_tolerance`].
+pub const DEFAULT_MESH_TOLERANCE: f64 = 0.005;
 
 /// The refiner of one object model.
 pub struct MultiViewRefiner {
     soft: SoftRasterizer,
     mesh: SoftMesh,
+    /// Triangles of the model and of the simplified copy rendered.
+    triangles: (usize, usize),
     vertices: Vec<DVec3>,
     frame: NocsFrame,
     symmetries: Symmetries,
@@ -100,6 +116,7 @@ struct ViewTerms {
 }
 
 impl MultiViewRefiner {
+    /// The refiner of `mesh`, rendering a copy simplified to [`DEFAULT_MESH_TOLERANCE`].
     pub fn new(
         ctx: std::sync::Arc<dpod_gpu::GpuContext>,
         mesh: &dpod_mesh::Mesh,
@@ -107,6 +124,51 @@ impl MultiViewRefiner {
         symmetries: Symmetries,
         diameter: f64,
     ) -> Result<Self, RefineError> {
+        Self::with_mesh_tolerance(
+            ctx,
+            mesh,
+            frame,
+            symmetries,
+            diameter,
+            DEFAULT_MESH_TOLERANCE,
+        )
+    }
+
+    /// The refiner of `mesh`, rendering a copy simplified (`dpod_mesh::simplify`) until its
+    /// distance from `mesh` would exceed `tolerance × diameter`; 0 renders `mesh` itself. The
+    /// rendering cost grows with the triangles, while below a pixel the silhouette and NOCS
+    /// images do not change.
+    pub fn with_mesh_tolerance(
+        ctx: std::sync::Arc<dpod_gpu::GpuContext>,
+        mesh: &dpod_mesh::Mesh,
+        frame: NocsFrame,
+        symmetries: Symmetries,
+        diameter: f64,
+        tolerance: f64,
+    ) -> Result<Self, RefineError> {
+        if !(diameter.is_finite() && diameter > 0.0) {
+            return Err(RefineError::Input(format!("object diameter {diameter}")));
+        }
+        if !(tolerance.is_finite() && tolerance >= 0.0) {
+            return Err(RefineError::Input(format!(
+                "mesh tolerance {tolerance}: must be finite and at least 0"
+            )));
+        }
+        let original_triangles = mesh.triangles.len();
+        let simplified;
+        let mesh = if tolerance > 0.0 {
+            simplified = dpod_mesh::simplify(mesh, (tolerance * diameter) as f32, 0)
+                .map_err(|e| RefineError::Input(format!("the model mesh: {e}")))?
+                .mesh;
+            if simplified.triangles.is_empty() {
+                return Err(RefineError::Input(
+                    "the model mesh simplifies to nothing (no area at this tolerance)".into(),
+                ));
+            }
+            &simplified
+        } else {
+            mesh
+        };
         let soft = SoftRasterizer::new(ctx);
         let rframe = dpod_render::NocsFrame {
             min: frame.min.to_array(),
@@ -118,17 +180,20 @@ impl MultiViewRefiner {
             .iter()
             .map(|p| DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64))
             .collect();
-        if !(diameter.is_finite() && diameter > 0.0) {
-            return Err(RefineError::Input(format!("object diameter {diameter}")));
-        }
         Ok(Self {
             soft,
+            triangles: (original_triangles, mesh.triangles.len()),
             mesh: smesh,
             vertices,
             frame,
             symmetries,
             diameter,
         })
+    }
+
+    /// Triangles of the model mesh and of the (simplified) mesh the refiner renders.
+    pub fn triangle_counts(&self) -> (usize, usize) {
+        self.triangles
     }
 
     fn soft_view(v: &RefineView, pose: &Pose) -> SoftView {
@@ -142,20 +207,20 @@ impl MultiViewRefiner {
     }
 
     /// Eq. 5–6 per view for the (symmetry-canonical) poses `poses`, with gradients w.r.t. the
-    /// rendered silhouette and NOCS.
+    /// rendered silhouette and NOCS, and the render's state for the backward pass.
     fn terms(
         &mut self,
         views: &[RefineView],
         poses: &[Pose],
         cfg: &RefineConfig,
         soft: &SoftParams,
-    ) -> Result<Vec<ViewTerms>, RefineError> {
+    ) -> Result<(Vec<ViewTerms>, SoftFrame), RefineError> {
         let sv: Vec<SoftView> = views
             .iter()
             .zip(poses)
             .map(|(v, p)| Self::soft_view(v, p))
             .collect();
-        let out = self.soft.forward(&self.mesh, &sv, soft)?;
+        let (out, frame) = self.soft.forward_for_backward(&self.mesh, &sv, soft)?;
         let c = cfg.robust_scale * self.diameter;
         let size = self.frame.size;
         let mut terms = Vec::with_capacity(views.len());
@@ -197,7 +262,7 @@ impl MultiViewRefiner {
             t.iou = if uni > 0.0 { inter / uni } else { 0.0 };
             terms.push(t);
         }
-        Ok(terms)
+        Ok((terms, frame))
     }
 
     /// Eq. 7: the view whose initial pose, carried into every other view, explains the
@@ -211,7 +276,7 @@ impl MultiViewRefiner {
         for (r, rv) in views.iter().enumerate() {
             let Some(init) = rv.initial else { continue };
             let poses = self.carried(views, r, &init, &Pose::identity_like());
-            let terms = self.terms(views, &poses, cfg, &cfg.soft)?;
+            let (terms, _) = self.terms(views, &poses, cfg, &cfg.soft)?;
             let scored: Vec<f64> = terms
                 .iter()
                 .filter(|t| t.loss > 0.0 && t.iou > 0.0)
@@ -297,7 +362,7 @@ impl MultiViewRefiner {
                 sigma: cfg.soft.sigma * 0.5f32.powi(halved.min(2) as i32),
                 ..cfg.soft
             };
-            let terms = self.terms(views, &poses, cfg, &soft)?;
+            let (terms, frame) = self.terms(views, &poses, cfg, &soft)?;
             let loss: f64 = terms.iter().map(|t| t.loss).sum();
             if it == 0 {
                 initial_loss = loss;
@@ -320,14 +385,9 @@ impl MultiViewRefiner {
                     }
                 }
             }
-            let sv: Vec<SoftView> = views
-                .iter()
-                .zip(&poses)
-                .map(|(v, q)| Self::soft_view(v, q))
-                .collect();
-            let gs: Vec<Vec<f32>> = terms.iter().map(|t| t.grad_sil.clone()).collect();
-            let gn: Vec<Vec<[f32; 3]>> = terms.iter().map(|t| t.grad_nocs.clone()).collect();
-            let gv = self.soft.backward(&self.mesh, &sv, &soft, &gs, &gn)?;
+            let (gs, gn): (Vec<Vec<f32>>, Vec<Vec<[f32; 3]>>) =
+                terms.into_iter().map(|t| (t.grad_sil, t.grad_nocs)).unzip();
+            let gv = self.soft.backward_from(&self.mesh, &frame, &gs, &gn)?;
             // Chain to T_Δ: v = Ξ_R (R_Δ (y − c) + c + t_Δ) + Ξ_t with y = T_pr T_s x.
             let mut g_t = DVec3::ZERO;
             let mut g_r = DMat3::ZERO;
@@ -386,14 +446,59 @@ impl MultiViewRefiner {
         };
         let delta = delta_pose(&a, t, centre)?;
         let p = delta.compose(&pose_ref);
-        let poses = xis.iter().map(|xi| xi.compose(&p)).collect();
+        let mut poses: Vec<Pose> = xis.iter().map(|xi| xi.compose(&p)).collect();
+        let start: Vec<Pose> = xis.iter().map(|xi| xi.compose(&pose_ref)).collect();
+        let accepted = !cfg.require_majority || self.majority_better(views, &poses, &start, cfg)?;
+        if !accepted {
+            // As if unrefined: each view's own estimate, the reference's carried elsewhere.
+            poses = views
+                .iter()
+                .zip(start)
+                .map(|(v, s)| v.initial.unwrap_or(s))
+                .collect();
+        }
         Ok(RefineResult {
             poses,
             reference: r,
             iterations,
             initial_loss,
             final_loss,
+            accepted,
         })
+    }
+
+    /// Whether `refined` scores better than `start` (poses per view) in more than half of the
+    /// views (score: eq. 6's loss over the IoU of the predicted mask and the silhouette, as in
+    /// eq. 7, so that covering fewer predicted pixels does not count as explaining them; no
+    /// overlap scores worst).
+    fn majority_better(
+        &mut self,
+        views: &[RefineView],
+        refined: &[Pose],
+        start: &[Pose],
+        cfg: &RefineConfig,
+    ) -> Result<bool, RefineError> {
+        let score = |t: &ViewTerms| {
+            if t.iou > 0.0 {
+                t.loss / t.iou
+            } else {
+                f64::INFINITY
+            }
+        };
+        let canon = |p: &[Pose]| -> Vec<Pose> {
+            p.iter()
+                .map(|p| self.symmetries.canonical_pose(p))
+                .collect()
+        };
+        let (after, before) = (canon(refined), canon(start));
+        let (ta, _) = self.terms(views, &after, cfg, &cfg.soft)?;
+        let (tb, _) = self.terms(views, &before, cfg, &cfg.soft)?;
+        let better = ta
+            .iter()
+            .zip(&tb)
+            .filter(|(a, b)| score(a) < score(b))
+            .count();
+        Ok(2 * better > views.len())
     }
 }
 

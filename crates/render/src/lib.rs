@@ -28,7 +28,7 @@ pub use error::RenderError;
 pub use output::{InstanceStats, RenderedView, NO_HIT};
 pub use raster::{gt_info, RenderTargets, Renderer};
 pub use scene::{Intrinsics, Light, NocsFrame, RenderInstance, RenderOptions, View};
-pub use soft::{SoftMesh, SoftOutput, SoftParams, SoftRasterizer, SoftView};
+pub use soft::{SoftFrame, SoftMesh, SoftOutput, SoftParams, SoftRasterizer, SoftView};
 pub use store::{mesh_nocs_frame, MeshStore};
 
 /// Most instances one view may hold (the per-pixel coverage bitmask has 4 words).

@@ -54,7 +54,8 @@ pub struct SoftParams {
     /// Depth normalisation range (camera z, mm); `None`: per view from the vertices.
     pub z_near: Option<f32>,
     pub z_far: Option<f32>,
-    /// Triangles with δ d² / σ < −cutoff at a pixel do not contribute there.
+    /// Triangles with δ d² / σ < −cutoff at a pixel do not contribute there. The default,
+    /// 9.21 = ln 10⁴, drops D < 10⁻⁴ (SoftRas's `dist_eps`): a radius of 3 px at σ = 1.
     pub cutoff: f32,
 }
 
@@ -66,7 +67,7 @@ impl Default for SoftParams {
             eps: 1e-3,
             z_near: None,
             z_far: None,
-            cutoff: 20.0,
+            cutoff: 9.21,
         }
     }
 }
@@ -107,6 +108,8 @@ pub struct SoftOutput {
 
 /// A mesh resident on the GPU for the soft rasterizer.
 pub struct SoftMesh {
+    /// Distinguishes meshes for [`SoftFrame`]'s check.
+    id: u64,
     positions: GpuBuffer<[f32; 4]>,
     triangles: GpuBuffer<u32>,
     nocs: GpuBuffer<[f32; 4]>,
@@ -258,6 +261,8 @@ pub struct SoftRasterizer {
     ctx: Arc<GpuContext>,
     pool: BufferPool,
     poison: bool,
+    /// Counts forward passes; a [`SoftFrame`] is valid only until the next one.
+    generation: u64,
 }
 
 /// Upstream gradients of a backward call.
@@ -266,12 +271,38 @@ struct Upstream<'a> {
     nocs: &'a [Vec<[f32; 3]>],
 }
 
+/// The GPU state of one forward pass (triangle setup, tile lists, per-pixel aggregates), kept
+/// so that the backward pass at the same poses needs none of it again
+/// ([`SoftRasterizer::forward_for_backward`], [`SoftRasterizer::backward_from`]). Valid until
+/// the rasterizer's next forward pass.
+pub struct SoftFrame {
+    generation: u64,
+    mesh_id: u64,
+    sizes: Vec<(u32, u32)>,
+    chunks: Vec<FrameChunk>,
+}
+
+/// One submission's worth of views of a [`SoftFrame`].
+struct FrameChunk {
+    range: std::ops::Range<usize>,
+    pixels: usize,
+    entries: usize,
+    params: UniformBuffer<GpuSoftParams>,
+    views: GpuBuffer<GpuSoftView>,
+    slots: GpuBuffer<[f32; 4]>,
+    list: GpuBuffer<u32>,
+    entry_tile: GpuBuffer<u32>,
+    out: GpuBuffer<[f32; 4]>,
+    aux: GpuBuffer<[f32; 4]>,
+}
+
 impl SoftRasterizer {
     pub fn new(ctx: Arc<GpuContext>) -> Self {
         Self {
             ctx,
             pool: BufferPool::new(),
             poison: false,
+            generation: 0,
         }
     }
 
@@ -316,7 +347,9 @@ impl SoftRasterizer {
         let err = |what: &str, e: dpod_gpu::GpuError| {
             bad(format!("the mesh's {what} do not fit on the device: {e}"))
         };
+        static NEXT_ID: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
         Ok(SoftMesh {
+            id: NEXT_ID.fetch_add(1, std::sync::atomic::Ordering::Relaxed),
             positions: GpuBuffer::from_vec(ctx, "soft positions", &positions)
                 .map_err(|e| err("vertices", e))?,
             triangles: GpuBuffer::from_vec(ctx, "soft triangles", &tris)
@@ -336,7 +369,32 @@ impl SoftRasterizer {
         views: &[SoftView],
         params: &SoftParams,
     ) -> Result<Vec<SoftOutput>, RenderError> {
-        Ok(self.run(mesh, views, params, None)?.0)
+        Ok(self.forward_for_backward(mesh, views, params)?.0)
+    }
+
+    /// [`Self::forward`], and the pass's GPU state for [`Self::backward_from`].
+    pub fn forward_for_backward(
+        &mut self,
+        mesh: &SoftMesh,
+        views: &[SoftView],
+        params: &SoftParams,
+    ) -> Result<(Vec<SoftOutput>, SoftFrame), RenderError> {
+        validate(params, views)?;
+        self.generation += 1;
+        let chunks = self.chunks(mesh, views)?;
+        let mut outputs = Vec::with_capacity(views.len());
+        let mut frame = SoftFrame {
+            generation: self.generation,
+            mesh_id: mesh.id,
+            sizes: views.iter().map(|v| (v.width, v.height)).collect(),
+            chunks: Vec::with_capacity(chunks.len()),
+        };
+        for (c, range) in chunks.into_iter().enumerate() {
+            let (o, state) = self.forward_chunk(c, mesh, views, params, range)?;
+            outputs.extend(o);
+            frame.chunks.push(state);
+        }
+        Ok((outputs, frame))
     }
 
     /// dL/d(camera-space vertex position) per view: `result[view][vertex]`, for upstream
@@ -350,57 +408,51 @@ impl SoftRasterizer {
         grad_silhouette: &[Vec<f32>],
         grad_nocs: &[Vec<[f32; 3]>],
     ) -> Result<Vec<Vec<[f64; 3]>>, RenderError> {
-        if grad_silhouette.len() != views.len() || grad_nocs.len() != views.len() {
+        check_gradients(
+            views.iter().map(|v| (v.width, v.height)),
+            grad_silhouette,
+            grad_nocs,
+        )?;
+        let (_, frame) = self.forward_for_backward(mesh, views, params)?;
+        self.backward_from(mesh, &frame, grad_silhouette, grad_nocs)
+    }
+
+    /// [`Self::backward`] at the poses of the forward pass that made `frame` (no setup, tile
+    /// lists or forward pass again): bit for bit the same gradients.
+    pub fn backward_from(
+        &mut self,
+        mesh: &SoftMesh,
+        frame: &SoftFrame,
+        grad_silhouette: &[Vec<f32>],
+        grad_nocs: &[Vec<[f32; 3]>],
+    ) -> Result<Vec<Vec<[f64; 3]>>, RenderError> {
+        if frame.generation != self.generation || frame.mesh_id != mesh.id {
             return Err(RenderError::InvalidView {
                 view: 0,
-                message: format!(
-                    "{} views but gradients for {} silhouettes and {} NOCS images",
-                    views.len(),
-                    grad_silhouette.len(),
-                    grad_nocs.len()
-                ),
+                message: "the soft frame is stale: a forward pass ran after it, or it is of \
+                          another mesh"
+                    .into(),
             });
         }
-        for (i, v) in views.iter().enumerate() {
-            let n = v.width as usize * v.height as usize;
-            if grad_silhouette[i].len() != n || grad_nocs[i].len() != n {
-                return Err(RenderError::InvalidView {
-                    view: i,
-                    message: format!(
-                        "{}x{} view but gradients of {} silhouette and {} NOCS pixels",
-                        v.width,
-                        v.height,
-                        grad_silhouette[i].len(),
-                        grad_nocs[i].len()
-                    ),
-                });
-            }
-        }
+        check_gradients(frame.sizes.iter().copied(), grad_silhouette, grad_nocs)?;
         let up = Upstream {
             silhouette: grad_silhouette,
             nocs: grad_nocs,
         };
-        Ok(self
-            .run(mesh, views, params, Some(up))?
-            .1
-            .expect("gradients requested"))
+        let mut grads = Vec::with_capacity(frame.sizes.len());
+        for (c, chunk) in frame.chunks.iter().enumerate() {
+            grads.extend(self.backward_chunk(c, mesh, chunk, &up)?);
+        }
+        Ok(grads)
     }
 
-    /// Forward (and backward with `upstream`) in as few submissions as the buffer limits allow.
-    #[allow(clippy::type_complexity)]
-    fn run(
-        &mut self,
+    /// Consecutive views whose triangle slots and pixels fit one storage binding each.
+    fn chunks(
+        &self,
         mesh: &SoftMesh,
         views: &[SoftView],
-        params: &SoftParams,
-        upstream: Option<Upstream<'_>>,
-    ) -> Result<(Vec<SoftOutput>, Option<Vec<Vec<[f64; 3]>>>), RenderError> {
-        validate(params, views)?;
-        let ctx = self.ctx.clone();
-        let limit = ctx
-            .limits
-            .max_storage_buffer_binding_size
-            .min(ctx.limits.max_buffer_size);
+    ) -> Result<Vec<std::ops::Range<usize>>, RenderError> {
+        let limit = self.binding_limit();
         let n_tris = mesh.triangle_count();
         let slot_bytes = (n_tris * SLOT_VEC4S * 16) as u64;
         if slot_bytes > limit {
@@ -412,7 +464,6 @@ impl SoftRasterizer {
                 ),
             });
         }
-        // Chunks of consecutive views whose slots and pixels fit one binding.
         let mut chunks: Vec<std::ops::Range<usize>> = Vec::new();
         let (mut slots, mut pixels) = (0u64, 0u64);
         for (i, v) in views.iter().enumerate() {
@@ -440,29 +491,29 @@ impl SoftRasterizer {
                 }
             }
         }
-        let mut outputs = Vec::with_capacity(views.len());
-        let mut grads = upstream.as_ref().map(|_| Vec::with_capacity(views.len()));
-        for chunk in chunks {
-            let (o, g) = self.run_chunk(mesh, &views[chunk.clone()], params, &upstream, chunk)?;
-            outputs.extend(o);
-            if let (Some(all), Some(g)) = (grads.as_mut(), g) {
-                all.extend(g);
-            }
-        }
-        Ok((outputs, grads))
+        Ok(chunks)
     }
 
-    #[allow(clippy::type_complexity)]
-    fn run_chunk(
+    fn binding_limit(&self) -> u64 {
+        self.ctx
+            .limits
+            .max_storage_buffer_binding_size
+            .min(self.ctx.limits.max_buffer_size)
+    }
+
+    /// Setup, tile lists and the forward pass of the views `range` (chunk `c`).
+    fn forward_chunk(
         &mut self,
+        c: usize,
         mesh: &SoftMesh,
-        views: &[SoftView],
+        all_views: &[SoftView],
         params: &SoftParams,
-        upstream: &Option<Upstream<'_>>,
         range: std::ops::Range<usize>,
-    ) -> Result<(Vec<SoftOutput>, Option<Vec<Vec<[f64; 3]>>>), RenderError> {
+    ) -> Result<(Vec<SoftOutput>, FrameChunk), RenderError> {
+        let views = &all_views[range.clone()];
         let ctx = &*self.ctx;
         let pool = &self.pool;
+        let label = |what: &str| format!("soft {what} {c}");
         let n_tris = mesh.triangle_count();
         let mut gviews = Vec::with_capacity(views.len());
         let (mut tiles, mut pixels) = (0usize, 0usize);
@@ -535,9 +586,9 @@ impl SoftRasterizer {
             },
         );
         let params_buf = UniformBuffer::new(ctx, "soft params", &gp);
-        let views_buf = pool.get::<GpuSoftView>(ctx, "soft views", &[views.len()])?;
+        let views_buf = pool.get::<GpuSoftView>(ctx, &label("views"), &[views.len()])?;
         views_buf.write(ctx, &gviews)?;
-        let slots = pool.get::<[f32; 4]>(ctx, "soft slots", &[n_slots * SLOT_VEC4S])?;
+        let slots = pool.get::<[f32; 4]>(ctx, &label("slots"), &[n_slots * SLOT_VEC4S])?;
         let counts = pool.get::<u32>(ctx, "soft tile counts", &[tiles])?;
         let starts = pool.get::<u32>(ctx, "soft tile starts", &[tiles + 1])?;
         let cursor = pool.get::<u32>(ctx, "soft tile cursor", &[tiles])?;
@@ -571,10 +622,7 @@ impl SoftRasterizer {
         b.submit();
         // The one CPU round trip: the size of the tile lists.
         let entries = starts.read(ctx)?[tiles] as usize;
-        let limit = ctx
-            .limits
-            .max_storage_buffer_binding_size
-            .min(ctx.limits.max_buffer_size);
+        let limit = self.binding_limit();
         if (entries as u64) * 48 > limit {
             return Err(RenderError::InvalidView {
                 view: range.start,
@@ -588,25 +636,13 @@ impl SoftRasterizer {
         }
         gp.n_entries = entries as u32;
         params_buf.write(ctx, &gp);
-        let list = pool.get::<u32>(ctx, "soft tile list", &[entries.max(1)])?;
-        let entry_tile = pool.get::<u32>(ctx, "soft entry tile", &[entries.max(1)])?;
-        let out = pool.get::<[f32; 4]>(ctx, "soft out", &[pixels])?;
-        let aux = pool.get::<[f32; 4]>(ctx, "soft aux", &[pixels])?;
-        let grad_in = pool.get::<[f32; 4]>(ctx, "soft grad in", &[pixels])?;
-        let grad_out = pool.get::<[f32; 4]>(ctx, "soft grad out", &[entries.max(1) * 3])?;
+        let list = pool.get::<u32>(ctx, &label("tile list"), &[entries.max(1)])?;
+        let entry_tile = pool.get::<u32>(ctx, &label("entry tile"), &[entries.max(1)])?;
+        let out = pool.get::<[f32; 4]>(ctx, &label("out"), &[pixels])?;
+        let aux = pool.get::<[f32; 4]>(ctx, &label("aux"), &[pixels])?;
         if self.poison {
             out.fill(ctx, [f32::NAN; 4]);
             aux.fill(ctx, [f32::NAN; 4]);
-            grad_out.fill(ctx, [f32::NAN; 4]);
-        }
-        if let Some(up) = upstream {
-            let mut data = Vec::with_capacity(pixels);
-            for vi in range.clone() {
-                for (s, n) in up.silhouette[vi].iter().zip(&up.nocs[vi]) {
-                    data.push([n[0], n[1], n[2], *s]);
-                }
-            }
-            grad_in.write(ctx, &data)?;
         }
         let mut b = ctx.batch("soft raster");
         b.dispatch(
@@ -638,26 +674,6 @@ impl SoftRasterizer {
             ],
             ctx.grid_1d(tiles as u64, 1),
         )?;
-        if upstream.is_some() && entries > 0 {
-            b.dispatch(
-                "render/soft_backward.wgsl",
-                "backward",
-                &[
-                    params_buf.binding(),
-                    views_buf.binding(),
-                    slots.binding(),
-                    list.binding(),
-                    entry_tile.binding(),
-                    mesh.triangles.binding(),
-                    mesh.nocs.binding(),
-                    out.binding(),
-                    aux.binding(),
-                    grad_in.binding(),
-                    grad_out.binding(),
-                ],
-                ctx.grid_1d(entries as u64, 64),
-            )?;
-        }
         b.submit();
         let images = out.read(ctx)?;
         let mut outputs = Vec::with_capacity(views.len());
@@ -673,25 +689,119 @@ impl SoftRasterizer {
             });
             at += n;
         }
-        if upstream.is_none() {
-            return Ok((outputs, None));
+        let state = FrameChunk {
+            range,
+            pixels,
+            entries,
+            params: params_buf,
+            views: views_buf,
+            slots,
+            list,
+            entry_tile,
+            out,
+            aux,
+        };
+        Ok((outputs, state))
+    }
+
+    /// The backward pass of chunk `c` of a frame: per-vertex gradients of its views.
+    fn backward_chunk(
+        &mut self,
+        c: usize,
+        mesh: &SoftMesh,
+        chunk: &FrameChunk,
+        up: &Upstream<'_>,
+    ) -> Result<Vec<Vec<[f64; 3]>>, RenderError> {
+        let ctx = &*self.ctx;
+        let n_tris = mesh.triangle_count();
+        let entries = chunk.entries;
+        let mut grads = vec![vec![[0.0f64; 3]; mesh.vertex_count()]; chunk.range.len()];
+        if entries == 0 {
+            return Ok(grads);
         }
-        let mut grads = vec![vec![[0.0f64; 3]; mesh.vertex_count()]; views.len()];
-        if entries > 0 {
-            let list = list.read(ctx)?;
-            let partial = grad_out.read(ctx)?;
-            for (e, &slot) in list[..entries].iter().enumerate() {
-                let slot = slot as usize;
-                let (v, tri) = (slot / n_tris, slot % n_tris);
-                for (k, &vertex) in mesh.cpu_triangles[tri].iter().enumerate() {
-                    let g = partial[e * 3 + k];
-                    let acc = &mut grads[v][vertex as usize];
-                    for d in 0..3 {
-                        acc[d] += g[d] as f64;
-                    }
+        let grad_in =
+            self.pool
+                .get::<[f32; 4]>(ctx, &format!("soft grad in {c}"), &[chunk.pixels])?;
+        let grad_out =
+            self.pool
+                .get::<[f32; 4]>(ctx, &format!("soft grad out {c}"), &[entries * 3])?;
+        if self.poison {
+            grad_out.fill(ctx, [f32::NAN; 4]);
+        }
+        let mut data = Vec::with_capacity(chunk.pixels);
+        for vi in chunk.range.clone() {
+            for (s, n) in up.silhouette[vi].iter().zip(&up.nocs[vi]) {
+                data.push([n[0], n[1], n[2], *s]);
+            }
+        }
+        grad_in.write(ctx, &data)?;
+        let mut b = ctx.batch("soft backward");
+        b.dispatch(
+            "render/soft_backward.wgsl",
+            "backward",
+            &[
+                chunk.params.binding(),
+                chunk.views.binding(),
+                chunk.slots.binding(),
+                chunk.list.binding(),
+                chunk.entry_tile.binding(),
+                mesh.triangles.binding(),
+                mesh.nocs.binding(),
+                chunk.out.binding(),
+                chunk.aux.binding(),
+                grad_in.binding(),
+                grad_out.binding(),
+            ],
+            ctx.grid_1d(entries as u64, 64),
+        )?;
+        b.submit();
+        let list = chunk.list.read(ctx)?;
+        let partial = grad_out.read(ctx)?;
+        for (e, &slot) in list[..entries].iter().enumerate() {
+            // Slots are numbered within the chunk (its views' `slot_offset` start at 0).
+            let slot = slot as usize;
+            let (v, tri) = (slot / n_tris, slot % n_tris);
+            for (k, &vertex) in mesh.cpu_triangles[tri].iter().enumerate() {
+                let g = partial[e * 3 + k];
+                let acc = &mut grads[v][vertex as usize];
+                for d in 0..3 {
+                    acc[d] += g[d] as f64;
                 }
             }
         }
-        Ok((outputs, Some(grads)))
+        Ok(grads)
     }
+}
+
+/// Upstream gradients must match the views' sizes.
+fn check_gradients(
+    sizes: impl ExactSizeIterator<Item = (u32, u32)>,
+    grad_silhouette: &[Vec<f32>],
+    grad_nocs: &[Vec<[f32; 3]>],
+) -> Result<(), RenderError> {
+    let n_views = sizes.len();
+    if grad_silhouette.len() != n_views || grad_nocs.len() != n_views {
+        return Err(RenderError::InvalidView {
+            view: 0,
+            message: format!(
+                "{n_views} views but gradients for {} silhouettes and {} NOCS images",
+                grad_silhouette.len(),
+                grad_nocs.len()
+            ),
+        });
+    }
+    for (i, (w, h)) in sizes.enumerate() {
+        let n = w as usize * h as usize;
+        if grad_silhouette[i].len() != n || grad_nocs[i].len() != n {
+            return Err(RenderError::InvalidView {
+                view: i,
+                message: format!(
+                    "{w}x{h} view but gradients of {} silhouette and {} NOCS pixels",
+                    grad_silhouette[i].len(),
+                    grad_nocs[i].len()
+                ),
+            });
+        }
+    }
+    Ok(())
 }

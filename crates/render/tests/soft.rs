@@ -240,6 +240,29 @@ fn gradients_match_finite_differences() {
     let grads = soft.backward(&gpu_mesh, &views, &params, &ra, &ri).unwrap();
     let again = soft.backward(&gpu_mesh, &views, &params, &ra, &ri).unwrap();
     assert_eq!(grads, again, "backward is not deterministic");
+    // The backward pass from a kept forward pass: the same images as `forward`, the same
+    // gradients as `backward`, bit for bit; a frame is refused once another forward ran or
+    // for another mesh.
+    let (images, frame) = soft
+        .forward_for_backward(&gpu_mesh, &views, &params)
+        .unwrap();
+    assert_eq!(images, soft.forward(&gpu_mesh, &views, &params).unwrap());
+    assert!(
+        soft.backward_from(&gpu_mesh, &frame, &ra, &ri).is_err(),
+        "a stale frame was accepted"
+    );
+    let (_, frame) = soft
+        .forward_for_backward(&gpu_mesh, &views, &params)
+        .unwrap();
+    let other = soft.upload(&mesh, frame_of(&mesh)).unwrap();
+    assert!(soft.backward_from(&other, &frame, &ra, &ri).is_err());
+    assert!(soft
+        .backward_from(&gpu_mesh, &frame, &ra[..1], &ri[..1])
+        .is_err());
+    assert_eq!(
+        soft.backward_from(&gpu_mesh, &frame, &ra, &ri).unwrap(),
+        grads
+    );
     assert_eq!(grads.len(), views.len());
     let h = 1e-3;
     for (vi, view) in views.iter().enumerate() {
