@@ -14,6 +14,10 @@
 //   row. Needs subgroups of at least 8 invocations and Cin % 8 == 0.
 // Tail pixels are clamped for the computation and skipped at the store, so every invocation
 // reaches every broadcast.
+// Two entry points: `main`, 64 invocations (512 pixels) per workgroup, and `main_small`, 8
+// invocations (64 pixels), for layers of few output pixels (the deep layers of small
+// crops), where most of a 64-invocation workgroup would compute clamped copies of the last
+// pixel.
 #include "nn/conv_common.wgsl"
 
 @group(0) @binding(0) var xt: texture_2d<f32>;
@@ -24,9 +28,19 @@
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
         @builtin(local_invocation_index) lid: u32,
         @builtin(subgroup_invocation_id) sid: u32) {
-    let g = ((wid.x + wid.y * nwg.x) * 64u + lid) * 8u;
-    let lane = sid % 8u;
-    let q0 = wid.z * 4u;
+    gemm(((wid.x + wid.y * nwg.x) * 64u + lid) * 8u, sid % 8u, wid.z * 4u);
+}
+
+@compute @workgroup_size(8)
+fn main_small(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+              @builtin(local_invocation_index) lid: u32,
+              @builtin(subgroup_invocation_id) sid: u32) {
+    gemm(((wid.x + wid.y * nwg.x) * 8u + lid) * 8u, sid % 8u, wid.z * 4u);
+}
+
+// Output pixels g .. g + 7, output-channel quads q0 .. q0 + 3; `lane` is this
+// invocation's lane in its group of 8 sharing weights.
+fn gemm(g: u32, lane: u32, q0: u32) {
     let b0 = bias[q0 + 0u];
     let b1 = bias[q0 + 1u];
     let b2 = bias[q0 + 2u];

@@ -75,6 +75,10 @@ pub(crate) const GEMM_PIXELS: usize = 4;
 pub(crate) const GEMM_QUADS: usize = 2;
 /// Register tile of the texture GEMM kernel (`crates/nn/tools/gen_gemm_tex.py`).
 const TEX_PIXELS: usize = 8;
+/// Below this many output pixels the texture GEMM runs its 8-invocation workgroups: a
+/// 64-invocation one covers 512 pixels, so under 2048 at least a quarter of its work would be
+/// clamped copies.
+const SMALL_GEMM_PIXELS: u64 = 2048;
 const TEX_QUADS: usize = 4;
 /// Pixels per invocation of the fused bin head (`crates/nn/tools/gen_head.py`).
 const HEAD_PIXELS: usize = 4;
@@ -207,11 +211,17 @@ impl Recorder {
         cout_pad: usize,
     ) -> Result<()> {
         let m = params.v[CP_M] as u64;
-        let pix = self.ctx.grid_1d(m, 64 * TEX_PIXELS as u32);
+        // Few output pixels: workgroups of 8 invocations, not 64 (see the shader).
+        let (entry, per_group) = if m < SMALL_GEMM_PIXELS {
+            ("main_small", 8)
+        } else {
+            ("main", 64)
+        };
+        let pix = self.ctx.grid_1d(m, per_group * TEX_PIXELS as u32);
         let z = u(cout_pad / (4 * TEX_QUADS));
         let grid = [pix[0], pix[1], z];
         let shader = "nn/conv_gemm_tex.wgsl";
-        self.dispatch_conv_texture(b, shader, x, wtex, bias, residual, out, params, grid)
+        self.dispatch_conv_texture(b, shader, entry, x, wtex, bias, residual, out, params, grid)
     }
 
     /// Records the texture convolution `shader` (bindings: input texture copied from `x`,
@@ -221,6 +231,7 @@ impl Recorder {
         &mut self,
         b: &mut Batch<'_>,
         shader: &str,
+        entry: &str,
         x: &Tensor,
         wtex: &wgpu::Texture,
         bias: &GpuBuffer<f32>,
@@ -240,7 +251,7 @@ impl Recorder {
             out.buffer().binding(),
             ub.binding(),
         ];
-        b.dispatch(shader, "main", &bindings, grid)?;
+        b.dispatch(shader, entry, &bindings, grid)?;
         self.count_texture_dispatch();
         Ok(())
     }
@@ -273,7 +284,9 @@ impl Recorder {
             "nn/conv_dw3_s2_tex.wgsl"
         };
         let grid = [g[0], g[1], u(c / 4)];
-        self.dispatch_conv_texture(b, shader, x, wtex, bias, residual, out, params, grid)
+        self.dispatch_conv_texture(
+            b, shader, "main", x, wtex, bias, residual, out, params, grid,
+        )
     }
 
     pub(crate) fn count_texture_dispatch(&mut self) {
