@@ -79,6 +79,10 @@ const TEX_PIXELS: usize = 8;
 /// 64-invocation one covers 512 pixels, so under 2048 at least a quarter of its work would be
 /// clamped copies.
 const SMALL_GEMM_PIXELS: u64 = 2048;
+/// Below this many, the one-pixel-per-invocation variant (`nn/conv_gemm_tex1.wgsl`, same
+/// output-channel tile): an 8-invocation workgroup of 8 pixels each covers 64.
+const TINY_GEMM_PIXELS: u64 = 64;
+const TEX1_PIXELS: usize = 1;
 const TEX_QUADS: usize = 4;
 /// Pixels per invocation of the fused bin head (`crates/nn/tools/gen_head.py`).
 const HEAD_PIXELS: usize = 4;
@@ -211,16 +215,22 @@ impl Recorder {
         cout_pad: usize,
     ) -> Result<()> {
         let m = params.v[CP_M] as u64;
-        // Few output pixels: workgroups of 8 invocations, not 64 (see the shader).
-        let (entry, per_group) = if m < SMALL_GEMM_PIXELS {
-            ("main_small", 8)
+        // Few output pixels: workgroups of 8 invocations, not 64, and for the fewest one
+        // pixel per invocation, not 8 (see the shader).
+        let (shader, entry, per_group) = if m < TINY_GEMM_PIXELS {
+            (
+                "nn/conv_gemm_tex1.wgsl",
+                "main_small",
+                8 * TEX1_PIXELS as u32,
+            )
+        } else if m < SMALL_GEMM_PIXELS {
+            ("nn/conv_gemm_tex.wgsl", "main_small", 8 * TEX_PIXELS as u32)
         } else {
-            ("main", 64)
+            ("nn/conv_gemm_tex.wgsl", "main", 64 * TEX_PIXELS as u32)
         };
-        let pix = self.ctx.grid_1d(m, per_group * TEX_PIXELS as u32);
+        let pix = self.ctx.grid_1d(m, per_group);
         let z = u(cout_pad / (4 * TEX_QUADS));
         let grid = [pix[0], pix[1], z];
-        let shader = "nn/conv_gemm_tex.wgsl";
         self.dispatch_conv_texture(b, shader, entry, x, wtex, bias, residual, out, params, grid)
     }
 
@@ -925,7 +935,7 @@ pub(crate) mod wgpu_binding {
 
 #[cfg(test)]
 mod tests {
-    use super::{GEMM_PIXELS, GEMM_QUADS, TEX_PIXELS, TEX_QUADS};
+    use super::{GEMM_PIXELS, GEMM_QUADS, TEX1_PIXELS, TEX_PIXELS, TEX_QUADS};
 
     #[test]
     fn generated_gemm_kernels_match_the_tile_constants() {
@@ -942,11 +952,16 @@ mod tests {
                 "{name} was generated with another tile than {tile}"
             );
         }
-        let tile = format!("(P = {TEX_PIXELS}, Q = {TEX_QUADS})");
-        let src = dpod_gpu::shaders::source("nn/conv_gemm_tex.wgsl").expect("embedded");
-        assert!(
-            src.contains(&tile),
-            "conv_gemm_tex.wgsl was generated with another tile than {tile}"
-        );
+        for (name, pixels) in [
+            ("nn/conv_gemm_tex.wgsl", TEX_PIXELS),
+            ("nn/conv_gemm_tex1.wgsl", TEX1_PIXELS),
+        ] {
+            let tile = format!("(P = {pixels}, Q = {TEX_QUADS})");
+            let src = dpod_gpu::shaders::source(name).expect("embedded");
+            assert!(
+                src.contains(&tile),
+                "{name} was generated with another tile than {tile}"
+            );
+        }
     }
 }

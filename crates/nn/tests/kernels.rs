@@ -201,14 +201,15 @@ fn texture_gemm_conv_matches_cpu() {
     use Activation::*;
     for kind in [ConvKind::Gemm, ConvKind::GemmStorage] {
         for c in [
-            // Under 2048 output pixels the 8-invocation workgroups (`main_small`) run, from
-            // 2048 the 64-invocation ones (`main`).
-            // 198 output pixels (under one small workgroup's 64 × 4), input rows of 352 bytes:
-            // the compute copy into the texture.
+            // Under 64 output pixels the one-pixel kernel (`conv_gemm_tex1.wgsl`) runs, under
+            // 2048 the 8-invocation workgroups (`main_small`), from 2048 the 64-invocation ones
+            // (`main`).
+            // 198 output pixels, input rows of 352 bytes: the compute copy into the texture.
             case(2, [9, 11], 8, 20, [3, 3], s(1, 1, 1, 1), Relu, false, kind),
             // 2 × 41 × 33 = 2706 output pixels: `main`, five workgroups of 512, a ragged tail.
             case(2, [41, 33], 8, 20, [3, 3], s(1, 1, 1, 1), Relu6, true, kind),
-            // Rows of 1024 bytes: the transfer copy; several workgroups, ragged tail.
+            // Rows of 1024 bytes: the transfer copy; 816 pixels, several small workgroups,
+            // ragged tail.
             case(
                 3,
                 [17, 16],

@@ -2,11 +2,14 @@
 """Generates shaders/nn/conv_gemm_tex.wgsl: the implicit-GEMM convolution that reads its input
 and weights from textures and shares weights across a subgroup, P output pixels x 4Q output
 channels per invocation. Run from the repository root: python3 crates/nn/tools/gen_gemm_tex.py
-[P Q] (then set TEX_PIXELS / TEX_QUADS in src/recorder.rs to match)."""
+[P Q [OUT]] (then set TEX_PIXELS / TEX_QUADS in src/recorder.rs to match). The one-pixel
+variant for the smallest layers: python3 crates/nn/tools/gen_gemm_tex.py 1 4
+shaders/nn/conv_gemm_tex1.wgsl (TEX1_PIXELS)."""
 import sys
 
 P = int(sys.argv[1]) if len(sys.argv) > 1 else 8
 Q = int(sys.argv[2]) if len(sys.argv) > 2 else 4
+OUT = sys.argv[3] if len(sys.argv) > 3 else "shaders/nn/conv_gemm_tex.wgsl"
 COMP = "xyzw"
 
 o = []
@@ -100,4 +103,4 @@ for i in range(P):
     for q in range(Q):
         e(f"    conv_store4(g + {i}u, (q0 + {q}u) * 4u, a{i}_{q});")
 e("}")
-open("shaders/nn/conv_gemm_tex.wgsl", "w").write("\n".join(o) + "\n")
+open(OUT, "w").write("\n".join(o) + "\n")
