@@ -6,7 +6,7 @@
 //! - `test`: `setup`, then every test of the workspace.
 //! - `bench`: `setup`, then the benchmarks (`cargo bench --workspace`), extra arguments passed on.
 //! - `demo`: `setup`, then `dpod demo` on the bundled demo object and model, both from the one
-//!   release build (`setup` asks the release `dpod info` wherever a release command follows).
+//!   release build (`setup` builds `dpod info` in the profile of the command that follows).
 //! - `fuzz`: the fuzz harness of `crates/fuzz` (release build; `cargo xtask fuzz --help`), e.g.
 //!   `cargo xtask fuzz --inputs 1000000 --jobs 2`.
 //! - `train-demo`: regenerates the demo object (`assets/demo/models`) and retrains its CENet
@@ -73,9 +73,10 @@ fn is_root() -> bool {
         .is_ok_and(|o| String::from_utf8_lossy(&o.stdout).trim() == "0")
 }
 
-/// `release`: ask the release build of `dpod info` (the build `demo`, `bench` and the training
-/// commands run next), so that they compile the workspace once, not twice.
-fn setup(release: bool) -> Result<(), String> {
+/// `dpod info` is built with `profile` (`release` before `demo`, `bench` and the training
+/// commands, `test` before the tests): the build the next command needs anyway, so that the
+/// workspace compiles once, not twice.
+fn setup(profile: &str) -> Result<(), String> {
     if !vulkan_present() && cfg!(target_os = "linux") {
         let install = format!("apt-get install -y {}", APT_PACKAGES.join(" "));
         if is_root() && Path::new("/usr/bin/apt-get").exists() {
@@ -92,12 +93,16 @@ fn setup(release: bool) -> Result<(), String> {
             ));
         }
     }
-    let mut info = cargo();
-    info.arg("run");
-    if release {
-        info.arg("--release");
-    }
-    run(info.args(["--quiet", "--package", "dpod", "--", "info"]))
+    run(cargo().args([
+        "run",
+        "--profile",
+        profile,
+        "--quiet",
+        "--package",
+        "dpod",
+        "--",
+        "info",
+    ]))
 }
 
 /// Regenerates the demo object and retrains the demo CENet (see the module docs).
@@ -225,16 +230,15 @@ fn train_lmo(extra: &[String]) -> Result<(), String> {
 fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let result = match args.first().map(String::as_str) {
-        Some("setup") => setup(false),
-        Some("test") => setup(false).and_then(|_| {
+        Some("setup") => setup("test"),
+        Some("test") => setup("test").and_then(|_| {
             run(cargo()
                 .args(["test", "--workspace", "--no-fail-fast"])
                 .args(&args[1..]))
         }),
-        Some("bench") => {
-            setup(true).and_then(|_| run(cargo().args(["bench", "--workspace"]).args(&args[1..])))
-        }
-        Some("demo") => setup(true).and_then(|_| {
+        Some("bench") => setup("release")
+            .and_then(|_| run(cargo().args(["bench", "--workspace"]).args(&args[1..]))),
+        Some("demo") => setup("release").and_then(|_| {
             run(cargo()
                 .args(["run", "--release", "--package", "dpod", "--", "demo"])
                 .args(&args[1..]))
@@ -250,8 +254,8 @@ fn main() -> ExitCode {
                 "--",
             ])
             .args(&args[1..])),
-        Some("train-demo") => setup(true).and_then(|_| train_demo(&args[1..])),
-        Some("train-lmo") => setup(true).and_then(|_| train_lmo(&args[1..])),
+        Some("train-demo") => setup("release").and_then(|_| train_demo(&args[1..])),
+        Some("train-lmo") => setup("release").and_then(|_| train_lmo(&args[1..])),
         _ => Err(
             "usage: cargo xtask setup | test [cargo test args] | bench [cargo bench args] \
                   | demo [dpod demo args] | fuzz [dpod-fuzz args] | train-demo [dpod train args] \
