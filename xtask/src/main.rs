@@ -236,7 +236,7 @@ fn main() -> ExitCode {
                 .args(["test", "--workspace", "--no-fail-fast"])
                 .args(&args[1..]))
         }),
-        Some("bench") => setup("release")
+        Some("bench") => setup("bench")
             .and_then(|_| run(cargo().args(["bench", "--workspace"]).args(&args[1..]))),
         Some("demo") => setup("release").and_then(|_| {
             run(cargo()
