@@ -446,7 +446,16 @@ impl MultiViewRefiner {
         };
         let delta = delta_pose(&a, t, centre)?;
         let p = delta.compose(&pose_ref);
-        let mut poses: Vec<Pose> = xis.iter().map(|xi| xi.compose(&p)).collect();
+        // Rigid even where the views' camera rotations are orthonormal only approximately.
+        let rigid = |q: Pose| {
+            let r = dpod_geometry::pose::nearest_rotation(&q.r);
+            if r.is_finite() {
+                Pose::new(r, q.t)
+            } else {
+                q
+            }
+        };
+        let mut poses: Vec<Pose> = xis.iter().map(|xi| rigid(xi.compose(&p))).collect();
         let start: Vec<Pose> = xis.iter().map(|xi| xi.compose(&pose_ref)).collect();
         let accepted = !cfg.require_majority || self.majority_better(views, &poses, &start, cfg)?;
         if !accepted {
