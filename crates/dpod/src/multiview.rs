@@ -25,7 +25,7 @@ pub enum CameraPoses {
     FromGroundTruth(u32),
 }
 
-/// World → camera pose of every image of `scene`, its rotation projected onto the rotations.
+/// World → camera pose of every image of `scene`.
 pub fn camera_poses(scene: &Scene, how: CameraPoses) -> Result<BTreeMap<u32, Pose>> {
     let mut out = BTreeMap::new();
     for im in scene.image_ids() {
@@ -48,14 +48,7 @@ pub fn camera_poses(scene: &Scene, how: CameraPoses) -> Result<BTreeMap<u32, Pos
                 Pose::from_row_major(&g.cam_r_m2c, &g.cam_t_m2c)
             }
         };
-        // The files' rotations are orthonormal only to ~1e-2 (real BOP ground truth), and
-        // relative camera transforms compose two of them: project onto the rotations so that
-        // refined poses stay rigid.
-        let r = dpod_geometry::pose::nearest_rotation(&pose.r);
-        if !r.is_finite() {
-            bail!("image {im}: the camera rotation has no nearest rotation");
-        }
-        out.insert(im, Pose::new(r, pose.t));
+        out.insert(im, pose);
     }
     Ok(out)
 }

@@ -91,8 +91,8 @@ pub struct RefineResult {
 }
 
 /// The refiner renders a simplified copy of the model whose distance from the original is at
-/// most this fraction of the object's diameter (0.3 %: a third of a pixel when the object
-/// spans 128 px), see [`MultiViewRefiner::with_mesh_tolerance`].
+/// most this fraction of the object's diameter (0.5 %: about 0.6 px when the object spans
+/// 128 px), see [`MultiViewRefiner::with_mesh_tolerance`].
 pub const DEFAULT_MESH_TOLERANCE: f64 = 0.005;
 
 /// The refiner of one object model.
@@ -113,6 +113,17 @@ struct ViewTerms {
     iou: f64,
     grad_sil: Vec<f32>,
     grad_nocs: Vec<[f32; 3]>,
+}
+
+impl ViewTerms {
+    /// Eq. 7's per-view score, loss over IoU (no overlap scores worst).
+    fn score(&self) -> f64 {
+        if self.iou > 0.0 {
+            self.loss / self.iou
+        } else {
+            f64::INFINITY
+        }
+    }
 }
 
 impl MultiViewRefiner {
@@ -270,12 +281,13 @@ impl MultiViewRefiner {
     fn choose_reference(
         &mut self,
         views: &[RefineView],
+        cams: &[Pose],
         cfg: &RefineConfig,
     ) -> Result<usize, RefineError> {
         let mut best: Option<(usize, f64)> = None;
         for (r, rv) in views.iter().enumerate() {
             let Some(init) = rv.initial else { continue };
-            let poses = self.carried(views, r, &init, &Pose::identity_like());
+            let poses = self.carried(cams, r, &init, &Pose::identity_like());
             let (terms, _) = self.terms(views, &poses, cfg, &cfg.soft)?;
             let scored: Vec<f64> = terms
                 .iter()
@@ -296,13 +308,12 @@ impl MultiViewRefiner {
     }
 
     /// The pose `delta ∘ pose_ref` carried into every view, symmetry-canonical per view.
-    fn carried(&self, views: &[RefineView], r: usize, pose_ref: &Pose, delta: &Pose) -> Vec<Pose> {
-        let w2r = views[r].world_to_camera;
+    fn carried(&self, cams: &[Pose], r: usize, pose_ref: &Pose, delta: &Pose) -> Vec<Pose> {
+        let w2r = cams[r];
         let p = delta.compose(pose_ref);
-        views
-            .iter()
-            .map(|v| {
-                let xi = v.world_to_camera.compose(&w2r.inverse());
+        cams.iter()
+            .map(|c| {
+                let xi = c.compose(&w2r.inverse());
                 self.symmetries.canonical_pose(&xi.compose(&p))
             })
             .collect()
@@ -329,13 +340,27 @@ impl MultiViewRefiner {
                 )));
             }
         }
-        let r = self.choose_reference(views, cfg)?;
-        let pose_ref = views[r].initial.expect("the reference has an initial pose");
-        let w2r = views[r].world_to_camera;
-        let xis: Vec<Pose> = views
+        // The cameras made rigid: real BOP rotations are orthonormal only to ~1e-2, and the
+        // relative transforms compose two of them, which the refined poses would inherit.
+        let cams: Vec<Pose> = views
             .iter()
-            .map(|v| v.world_to_camera.compose(&w2r.inverse()))
-            .collect();
+            .enumerate()
+            .map(|(i, v)| {
+                let r = dpod_geometry::pose::nearest_rotation(&v.world_to_camera.r);
+                if r.is_finite() {
+                    Ok(Pose::new(r, v.world_to_camera.t))
+                } else {
+                    Err(RefineError::Input(format!(
+                        "view {i}: camera rotation {:?}",
+                        v.world_to_camera.r
+                    )))
+                }
+            })
+            .collect::<Result<_, _>>()?;
+        let r = self.choose_reference(views, &cams, cfg)?;
+        let pose_ref = views[r].initial.expect("the reference has an initial pose");
+        let w2r = cams[r];
+        let xis: Vec<Pose> = cams.iter().map(|c| c.compose(&w2r.inverse())).collect();
         // T_Δ rotates about the object's centre in the reference frame.
         let centre = pose_ref.transform_point(self.frame.min + 0.5 * self.frame.size);
         let mut a = Pose::rotation_to_6d(&DMat3::IDENTITY);
@@ -345,6 +370,7 @@ impl MultiViewRefiner {
         let mut history: Vec<f64> = Vec::new();
         let (mut plateau_best, mut since, mut halved) = (f64::INFINITY, 0usize, 0u32);
         let mut initial_loss = f64::NAN;
+        let mut start_scores: Option<Vec<f64>> = None;
         let mut iterations = 0;
         for it in 0..cfg.max_iterations {
             iterations = it + 1;
@@ -366,6 +392,8 @@ impl MultiViewRefiner {
             let loss: f64 = terms.iter().map(|t| t.loss).sum();
             if it == 0 {
                 initial_loss = loss;
+                // The starting pose at the unscaled σ: majority_better's baseline.
+                start_scores = Some(terms.iter().map(ViewTerms::score).collect());
             }
             if loss < best.0 {
                 best = (loss, a, t);
@@ -446,18 +474,10 @@ impl MultiViewRefiner {
         };
         let delta = delta_pose(&a, t, centre)?;
         let p = delta.compose(&pose_ref);
-        // Rigid even where the views' camera rotations are orthonormal only approximately.
-        let rigid = |q: Pose| {
-            let r = dpod_geometry::pose::nearest_rotation(&q.r);
-            if r.is_finite() {
-                Pose::new(r, q.t)
-            } else {
-                q
-            }
-        };
-        let mut poses: Vec<Pose> = xis.iter().map(|xi| rigid(xi.compose(&p))).collect();
+        let mut poses: Vec<Pose> = xis.iter().map(|xi| xi.compose(&p)).collect();
         let start: Vec<Pose> = xis.iter().map(|xi| xi.compose(&pose_ref)).collect();
-        let accepted = !cfg.require_majority || self.majority_better(views, &poses, &start, cfg)?;
+        let accepted = !cfg.require_majority
+            || self.majority_better(views, &poses, &start, start_scores, cfg)?;
         if !accepted {
             // As if unrefined: each view's own estimate, the reference's carried elsewhere.
             poses = views
@@ -485,27 +505,27 @@ impl MultiViewRefiner {
         views: &[RefineView],
         refined: &[Pose],
         start: &[Pose],
+        start_scores: Option<Vec<f64>>,
         cfg: &RefineConfig,
     ) -> Result<bool, RefineError> {
-        let score = |t: &ViewTerms| {
-            if t.iou > 0.0 {
-                t.loss / t.iou
-            } else {
-                f64::INFINITY
-            }
-        };
         let canon = |p: &[Pose]| -> Vec<Pose> {
             p.iter()
                 .map(|p| self.symmetries.canonical_pose(p))
                 .collect()
         };
-        let (after, before) = (canon(refined), canon(start));
+        let (after, start) = (canon(refined), canon(start));
+        let before = match start_scores {
+            Some(s) => s,
+            None => {
+                let (tb, _) = self.terms(views, &start, cfg, &cfg.soft)?;
+                tb.iter().map(ViewTerms::score).collect()
+            }
+        };
         let (ta, _) = self.terms(views, &after, cfg, &cfg.soft)?;
-        let (tb, _) = self.terms(views, &before, cfg, &cfg.soft)?;
         let better = ta
             .iter()
-            .zip(&tb)
-            .filter(|(a, b)| score(a) < score(b))
+            .zip(&before)
+            .filter(|(a, b)| a.score() < **b)
             .count();
         Ok(2 * better > views.len())
     }
