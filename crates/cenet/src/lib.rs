@@ -45,7 +45,7 @@ mod weights;
 
 pub use config::{CenetConfig, EncoderKind, NormKind, CONFIG_METADATA_KEY};
 pub use net::{Cenet, CenetLogits, CenetOutput, Feature};
-pub use train_net::{AdamMoments, StepLoss, TrainTargets, TrainableCenet};
+pub use train_net::{AdamMoments, StepLoss, StepProfile, TrainTargets, TrainableCenet};
 pub use weights::{fnv1a64, from_bf16, splitmix_uniform, to_bf16, CenetWeights, InitMode, Storage};
 
 pub use crop::{crop_rgb, CropBox, CropTransform, IMAGENET_MEAN, IMAGENET_STD};

@@ -87,6 +87,24 @@ pub struct StepLoss {
     pub ce: [f64; 3],
 }
 
+/// Where the time of one [`TrainableCenet::train_step_profiled`] went, in seconds.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StepProfile {
+    /// Input, targets and loss weights built on the CPU and uploaded.
+    pub upload_s: f64,
+    /// Recording the forward pass (encoding, bind groups, texture copies) on the CPU.
+    pub record_forward_s: f64,
+    /// Waiting for the forward pass to run.
+    pub forward_s: f64,
+    /// Recording loss, backward and Adam on the CPU.
+    pub record_backward_s: f64,
+    /// Waiting for loss, backward and Adam to run.
+    pub backward_s: f64,
+    /// Reading the loss terms back.
+    pub readback_s: f64,
+    pub total_s: f64,
+}
+
 pub use dpod_nn::AdamMoments;
 
 /// A CENet with trainable parameters on the GPU.
@@ -343,6 +361,63 @@ impl TrainableCenet {
         lr: f32,
         step: u64,
     ) -> Result<StepLoss, NetError> {
+        self.step_impl(input_nchw, n, targets, alpha, adam, lr, step, None)
+    }
+
+    /// [`TrainableCenet::train_step`] with the step's time split (see [`StepProfile`]): the
+    /// forward pass is submitted and waited for on its own, then loss, backward and Adam. The
+    /// same arithmetic as `train_step`, so the same weights; only for measuring (benchmarks).
+    #[allow(clippy::too_many_arguments)]
+    pub fn train_step_profiled(
+        &mut self,
+        input_nchw: &[f32],
+        n: usize,
+        targets: &TrainTargets<'_>,
+        alpha: f32,
+        adam: &AdamConfig,
+        lr: f32,
+        step: u64,
+    ) -> Result<(StepLoss, StepProfile), NetError> {
+        let mut prof = StepProfile::default();
+        let loss = self.step_impl(
+            input_nchw,
+            n,
+            targets,
+            alpha,
+            adam,
+            lr,
+            step,
+            Some(&mut prof),
+        )?;
+        Ok((loss, prof))
+    }
+
+    /// Multiply-adds × 2 of every convolution this network's recorder has run (forward, dX
+    /// and dW), cumulative: the difference over a step is the step's convolution work.
+    pub fn conv_flops(&self) -> f64 {
+        self.rec.conv_flops()
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn step_impl(
+        &mut self,
+        input_nchw: &[f32],
+        n: usize,
+        targets: &TrainTargets<'_>,
+        alpha: f32,
+        adam: &AdamConfig,
+        lr: f32,
+        step: u64,
+        mut prof: Option<&mut StepProfile>,
+    ) -> Result<StepLoss, NetError> {
+        let clock = std::time::Instant::now();
+        let mark = |slot: Option<&mut f64>, t: &mut std::time::Instant| {
+            if let Some(s) = slot {
+                *s += t.elapsed().as_secs_f64();
+            }
+            *t = std::time::Instant::now();
+        };
+        let mut t = clock;
         let s = self.config.input_size;
         let c = self.config.in_channels;
         let pixels = n * s * s;
@@ -390,11 +465,19 @@ impl TrainableCenet {
             })
             .collect::<Result<_, _>>()?;
 
+        mark(prof.as_mut().map(|p| &mut p.upload_s), &mut t);
         let mut b = ctx.batch("cenet train step");
         self.rec.begin();
         let mut tape = Tape::new();
         let xin = tape.input(x);
         let heads = self.forward(&mut tape, &mut b, xin)?;
+        if prof.is_some() {
+            mark(prof.as_mut().map(|p| &mut p.record_forward_s), &mut t);
+            b.submit();
+            ctx.wait_idle()?;
+            mark(prof.as_mut().map(|p| &mut p.forward_s), &mut t);
+            b = ctx.batch("cenet train step: backward");
+        }
         let rec = &mut self.rec;
         let (dmask, dice) = rec.dice_loss(&mut b, tape.get(heads[0]), &mask_t, alpha, 1.0)?;
         let mut seeds = vec![(heads[0], dmask)];
@@ -408,7 +491,12 @@ impl TrainableCenet {
         self.params.zero_grads(&mut b);
         tape.backward(rec, &mut b, &self.params, seeds)?;
         self.params.adam_step(rec, &mut b, adam, lr, step)?;
+        mark(prof.as_mut().map(|p| &mut p.record_backward_s), &mut t);
         b.submit();
+        if prof.is_some() {
+            ctx.wait_idle()?;
+            mark(prof.as_mut().map(|p| &mut p.backward_s), &mut t);
+        }
         let dice_img = dice.read(&ctx)?;
         let dice_sum: f64 = dice_img.iter().map(|&v| v as f64).sum::<f64>() / n as f64;
         let mut ce = [0.0; 3];
@@ -416,6 +504,10 @@ impl TrainableCenet {
             ce[d] = l.read(&ctx)?.iter().map(|&v| v as f64).sum();
         }
         let total = dice_sum + ce.iter().sum::<f64>();
+        mark(prof.as_mut().map(|p| &mut p.readback_s), &mut t);
+        if let Some(p) = prof {
+            p.total_s = clock.elapsed().as_secs_f64();
+        }
         Ok(StepLoss {
             total,
             dice: dice_sum / alpha as f64,

@@ -127,6 +127,10 @@ impl Estimator for PnpEstimator {
         poses.into_iter().filter(|p| self.in_front(p)).collect()
     }
     fn score(&self, p: &Pose, th2: f64) -> Score {
+        self.score_bounded(p, th2, f64::INFINITY)
+            .expect("no cost exceeds an infinite bound")
+    }
+    fn score_bounded(&self, p: &Pose, th2: f64, bound: f64) -> Option<Score> {
         let [a, b, c] = self.projection(p);
         // Branch-free body over fixed-width lanes with per-lane accumulators, so that the
         // compiler vectorises it (a single scalar accumulator would serialise the sum).
@@ -152,13 +156,19 @@ impl Estimator for PnpEstimator {
             &self.u[..full],
             &self.v[..full],
         );
-        for ((((x, y), z), u), v) in xs
+        for (j, ((((x, y), z), u), v)) in xs
             .chunks_exact(L)
             .zip(ys.chunks_exact(L))
             .zip(zs.chunks_exact(L))
             .zip(us.chunks_exact(L))
             .zip(vs.chunks_exact(L))
+            .enumerate()
         {
+            // Every 256 points: the terms are >= 0, so a partial cost above the bound is
+            // already a final cost above it (the sum below adds to the same lanes).
+            if j % 32 == 31 && cost.iter().sum::<f64>() > bound {
+                return None;
+            }
             for k in 0..L {
                 let w = c[0] * x[k] + c[1] * y[k] + c[2] * z[k] + c[3];
                 let iw = 1.0 / w;
@@ -177,10 +187,10 @@ impl Estimator for PnpEstimator {
             total += e;
             inl += k;
         }
-        Score {
+        (total <= bound).then_some(Score {
             cost: total,
             inliers: inl as usize,
-        }
+        })
     }
     fn inliers(&self, p: &Pose, th2: f64) -> Vec<bool> {
         let [a, b, c] = self.projection(p);
@@ -262,21 +272,7 @@ pub fn pnp_ransac(
     camera.check()?;
     let norm: Vec<DVec2> = points_2d.iter().map(|p| camera.normalize(*p)).collect();
     check_normalized(&norm)?;
-    let est = PnpEstimator {
-        cam: *camera,
-        x: points_3d.iter().map(|p| p.x).collect(),
-        y: points_3d.iter().map(|p| p.y).collect(),
-        z: points_3d.iter().map(|p| p.z).collect(),
-        u: points_2d.iter().map(|p| p.x).collect(),
-        v: points_2d.iter().map(|p| p.y).collect(),
-        corners: box_corners(points_3d),
-        pw: points_3d.to_vec(),
-        px: points_2d.to_vec(),
-        norm,
-        sample,
-        solver: opts.solver,
-        lm_iterations: opts.lm_iterations.max(1),
-    };
+    let est = estimator(camera, points_2d, points_3d, norm, opts, sample);
     let ro = RansacOptions {
         threshold: opts.threshold,
         confidence: opts.confidence,
@@ -290,4 +286,137 @@ pub fn pnp_ransac(
         return Err(GeomError::Degenerate("PnP-RANSAC: no valid pose"));
     }
     Ok(r)
+}
+
+fn estimator(
+    camera: &Camera,
+    points_2d: &[DVec2],
+    points_3d: &[DVec3],
+    norm: Vec<DVec2>,
+    opts: &PnpRansacOptions,
+    sample: usize,
+) -> PnpEstimator {
+    PnpEstimator {
+        cam: *camera,
+        x: points_3d.iter().map(|p| p.x).collect(),
+        y: points_3d.iter().map(|p| p.y).collect(),
+        z: points_3d.iter().map(|p| p.z).collect(),
+        u: points_2d.iter().map(|p| p.x).collect(),
+        v: points_2d.iter().map(|p| p.y).collect(),
+        corners: box_corners(points_3d),
+        pw: points_3d.to_vec(),
+        px: points_2d.to_vec(),
+        norm,
+        sample,
+        solver: opts.solver,
+        lm_iterations: opts.lm_iterations.max(1),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ransac::Score;
+    use glam::DMat3;
+    use rand::{Rng, SeedableRng};
+
+    /// `PnpEstimator` with the trait's plain `score_bounded` (full sums, no early exit).
+    struct Unbounded<'a>(&'a PnpEstimator);
+    impl Estimator for Unbounded<'_> {
+        type Model = Pose;
+        fn sample_size(&self) -> usize {
+            self.0.sample_size()
+        }
+        fn num_points(&self) -> usize {
+            self.0.num_points()
+        }
+        fn estimate(&self, s: &[usize]) -> Vec<Pose> {
+            self.0.estimate(s)
+        }
+        fn score(&self, p: &Pose, th2: f64) -> Score {
+            self.0.score(p, th2)
+        }
+        fn inliers(&self, p: &Pose, th2: f64) -> Vec<bool> {
+            self.0.inliers(p, th2)
+        }
+        fn refit(&self, p: &Pose, idx: &[usize], is_final: bool) -> Option<Pose> {
+            self.0.refit(p, idx, is_final)
+        }
+    }
+
+    /// 1,003 correspondences of a pose, 60 % outliers, pixel noise.
+    fn problem(seed: u64) -> (Camera, PnpEstimator, Pose) {
+        let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let cam = Camera::new(572.4, 573.6, 325.3, 242.0);
+        let rot = DMat3::from_euler(glam::EulerRot::XYZ, 0.4, -0.7, 1.1);
+        let truth = Pose::new(rot, DVec3::new(30.0, -20.0, 700.0));
+        let (mut p2, mut p3) = (Vec::new(), Vec::new());
+        for i in 0..1003 {
+            let x = DVec3::new(
+                r.random_range(-50.0..50.0),
+                r.random_range(-50.0..50.0),
+                r.random_range(-50.0..50.0),
+            );
+            let c = truth.transform_point(x);
+            let mut uv = DVec2::new(cam.fx * c.x / c.z + cam.cx, cam.fy * c.y / c.z + cam.cy);
+            uv += DVec2::new(r.random_range(-1.0..1.0), r.random_range(-1.0..1.0));
+            if i % 5 < 3 {
+                uv = DVec2::new(r.random_range(250.0..400.0), r.random_range(170.0..320.0));
+            }
+            p2.push(uv);
+            p3.push(x);
+        }
+        let opts = PnpRansacOptions::default();
+        let norm = p2.iter().map(|p| cam.normalize(*p)).collect();
+        let est = estimator(&cam, &p2, &p3, norm, &opts, 4);
+        (cam, est, truth)
+    }
+
+    #[test]
+    fn bounded_scores_are_the_scores_or_none_above_the_bound() {
+        let (_, est, truth) = problem(3);
+        let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+        let th2 = 64.0;
+        for _ in 0..200 {
+            let d = DMat3::from_euler(
+                glam::EulerRot::XYZ,
+                r.random_range(-0.1..0.1),
+                r.random_range(-0.1..0.1),
+                r.random_range(-0.1..0.1),
+            );
+            let p = Pose::new(
+                d * truth.r,
+                truth.t + DVec3::new(0.0, 0.0, r.random_range(-40.0..40.0)),
+            );
+            let full = est.score(&p, th2);
+            let bound = full.cost * r.random_range(0.3..1.7);
+            match est.score_bounded(&p, th2, bound) {
+                Some(s) => assert_eq!(s, full, "bounded score differs"),
+                None => assert!(full.cost > bound, "{} <= bound {bound} refused", full.cost),
+            }
+            assert_eq!(est.score_bounded(&p, th2, full.cost), Some(full));
+        }
+    }
+
+    #[test]
+    fn bounded_scoring_picks_the_same_model() {
+        for seed in 0..4 {
+            let (_, est, truth) = problem(seed);
+            let ro = RansacOptions {
+                threshold: 8.0,
+                seed,
+                ..Default::default()
+            };
+            let a = consensus(&est, &ro).unwrap();
+            let b = consensus(&Unbounded(&est), &ro).unwrap();
+            assert_eq!(a.model, b.model, "seed {seed}");
+            assert_eq!(a.inlier_mask, b.inlier_mask);
+            assert_eq!(a.iterations, b.iterations);
+            assert!(
+                (a.model.t - truth.t).length() < 20.0,
+                "seed {seed}: {:?}",
+                a.model.t
+            );
+        }
+    }
 }

@@ -28,6 +28,13 @@ pub trait Estimator: Sync {
     fn estimate(&self, sample: &[usize]) -> Vec<Self::Model>;
     /// MSAC score against the squared threshold `th2`.
     fn score(&self, model: &Self::Model, th2: f64) -> Score;
+    /// The score, or `None` when the cost exceeds `bound` (then the hypothesis cannot beat a
+    /// model of cost `bound`, and an implementation may stop summing as soon as its partial
+    /// cost does). A returned score equals [`Estimator::score`]'s.
+    fn score_bounded(&self, model: &Self::Model, th2: f64, bound: f64) -> Option<Score> {
+        let s = self.score(model, th2);
+        (s.cost <= bound).then_some(s)
+    }
     /// Inlier mask (`r² < th2`).
     fn inliers(&self, model: &Self::Model, th2: f64) -> Vec<bool>;
     /// Non-minimal refit on the given inliers, for local optimisation (`is_final = false`,
@@ -208,14 +215,17 @@ pub fn consensus<E: Estimator>(est: &E, opts: &RansacOptions) -> Result<RansacRe
         for s in samples.iter_mut() {
             draw_sample(&mut rng, n, m, s);
         }
+        // A hypothesis costlier than the best so far cannot win (`better` needs a lower or
+        // equal cost), so its scoring may stop early: the same model wins.
+        let bound = best.as_ref().map_or(f64::INFINITY, |b| b.1.cost);
         let results: Vec<Vec<(E::Model, Score)>> = samples
             .par_iter()
             .map(|s| {
                 est.estimate(s)
                     .into_iter()
-                    .map(|mdl| {
-                        let sc = est.score(&mdl, th2);
-                        (mdl, sc)
+                    .filter_map(|mdl| {
+                        let sc = est.score_bounded(&mdl, th2, bound)?;
+                        Some((mdl, sc))
                     })
                     .collect()
             })

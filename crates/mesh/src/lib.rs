@@ -29,7 +29,7 @@ pub use ply::{
     load_ply, load_ply_from_bytes, ply_ascii_string, ply_binary_bytes, write_ply_ascii,
     write_ply_binary,
 };
-pub use simplify::{simplify, Simplified};
+pub use simplify::{simplify, simplify_colored, Simplified};
 pub use util::write_atomic;
 
 /// The ids of every BOP model file `obj_NNNNNN.ply` in `dir`, ascending.

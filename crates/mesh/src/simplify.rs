@@ -21,6 +21,30 @@ pub fn simplify(
     max_error_mm: f32,
     min_triangles: usize,
 ) -> Result<Simplified, ValidationError> {
+    simplify_impl(mesh, max_error_mm, None, min_triangles)
+}
+
+/// As [`simplify`], with the vertex colours kept too: a colour change of `max_color_error`
+/// (colours in [0, 1] per channel) costs as much as a displacement of `max_error_mm`, so flat
+/// but painted regions keep their vertices (meshoptimizer's attribute-weighted error). A mesh
+/// without colours, or a `max_color_error` that is not positive and finite, simplifies as with
+/// [`simplify`].
+pub fn simplify_colored(
+    mesh: &Mesh,
+    max_error_mm: f32,
+    max_color_error: f32,
+    min_triangles: usize,
+) -> Result<Simplified, ValidationError> {
+    let tol = (max_color_error.is_finite() && max_color_error > 0.0).then_some(max_color_error);
+    simplify_impl(mesh, max_error_mm, tol, min_triangles)
+}
+
+fn simplify_impl(
+    mesh: &Mesh,
+    max_error_mm: f32,
+    max_color_error: Option<f32>,
+    min_triangles: usize,
+) -> Result<Simplified, ValidationError> {
     mesh.validate()?;
     let (unique, remap) = meshopt::generate_vertex_remap(&mesh.positions, None);
     let mut first = vec![u32::MAX; unique];
@@ -37,7 +61,26 @@ pub fn simplify(
         .map(|&v| remap[v as usize])
         .collect();
     let mut error = 0.0f32;
-    let kept = if max_error_mm > 0.0 && max_error_mm.is_finite() {
+    let colors = max_color_error.and_then(|c| mesh.colors.as_ref().map(|col| (c, col)));
+    let kept = if !(max_error_mm > 0.0 && max_error_mm.is_finite()) {
+        indices
+    } else if let Some((tol, col)) = colors {
+        let attrs: Vec<f32> = first.iter().flat_map(|&i| col[i as usize]).collect();
+        let weight = max_error_mm / tol;
+        let no_locks = vec![false; unique];
+        meshopt::simplify_with_attributes_and_locks_decoder(
+            &indices,
+            &welded,
+            &attrs,
+            &[weight; 3],
+            3 * std::mem::size_of::<f32>(),
+            &no_locks,
+            min_triangles * 3,
+            max_error_mm,
+            meshopt::SimplifyOptions::ErrorAbsolute,
+            Some(&mut error),
+        )
+    } else if max_error_mm > 0.0 {
         meshopt::simplify_decoder(
             &indices,
             &welded,

@@ -117,6 +117,8 @@ pub struct Recorder {
     textures: Vec<wgpu::Texture>,
     next_texture: usize,
     texture_dispatches: usize,
+    /// Multiply-adds × 2 of the convolutions recorded so far (forward, dX, dW).
+    conv_flops: f64,
     dummy: GpuBuffer<f32>,
     poison: Option<f32>,
     /// Largest tensor seen, in floats per image (for sizing batches).
@@ -136,6 +138,7 @@ impl Recorder {
             textures: Vec::new(),
             next_texture: 0,
             texture_dispatches: 0,
+            conv_flops: 0.0,
             dummy,
             poison: None,
             peak_per_image: 0,
@@ -297,6 +300,16 @@ impl Recorder {
         self.dispatch_conv_texture(
             b, shader, "main", x, wtex, bias, residual, out, params, grid,
         )
+    }
+
+    /// Multiply-adds × 2 of every convolution recorded so far (forward passes, dL/dx and
+    /// dL/dW), cumulative.
+    pub fn conv_flops(&self) -> f64 {
+        self.conv_flops
+    }
+
+    pub(crate) fn count_conv_flops(&mut self, flops: f64) {
+        self.conv_flops += flops;
     }
 
     pub(crate) fn count_texture_dispatch(&mut self) {
@@ -481,6 +494,7 @@ impl Recorder {
         if m == 0 {
             return Ok(());
         }
+        self.count_conv_flops(layer.flops(x.n, x.h, x.w));
         let s = &layer.spec;
         let g = s.groups;
         let pv = [

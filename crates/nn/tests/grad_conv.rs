@@ -290,6 +290,11 @@ fn dense_backward_matches_reference() {
         case(2, [9, 7], 8, 16, [3, 3], s(2, 1, 1, 1)),
         case(2, [10, 13], 16, 32, [5, 5], s(1, 4, 2, 1)),
         case(3, [7, 5], 24, 16, [1, 1], s(1, 0, 1, 1)),
+        // dW texture kernel: 8-wide workgroups (few taps x ci octets) over many pixels, chunks
+        // ending mid-row; 64-wide ones on rows 1 and 2 pixels wide.
+        case(2, [33, 31], 16, 32, [1, 1], s(1, 0, 1, 1)),
+        case(3, [3, 2], 64, 16, [3, 3], s(1, 1, 1, 1)),
+        case(2, [5, 1], 16, 48, [3, 3], s(2, 1, 1, 1)),
         case(
             1,
             [11, 9],

@@ -276,6 +276,9 @@ fn batch_norm_train_and_backward_match_reference() {
     run_batch_norm(&ctx, &mut r, [4, 13, 11, 1], 0.0);
     run_batch_norm(&ctx, &mut r, [2, 1, 1, 7], 0.0);
     run_batch_norm(&ctx, &mut r, [8, 48, 50, 2], 100.0);
+    // C % 4 == 0: the four-channel apply kernel.
+    run_batch_norm(&ctx, &mut r, [3, 9, 7, 8], 0.5);
+    run_batch_norm(&ctx, &mut r, [2, 5, 3, 12], 10.0);
 }
 
 fn run_instance_norm(ctx: &Arc<GpuContext>, r: &mut ChaCha8Rng, shape: [usize; 4], offset: f32) {
@@ -381,6 +384,8 @@ fn instance_norm_train_and_backward_match_reference() {
     run_instance_norm(&ctx, &mut r, [2, 23, 19, 6], 2.0);
     run_instance_norm(&ctx, &mut r, [2, 40, 33, 3], 50.0);
     run_instance_norm(&ctx, &mut r, [3, 1, 1, 2], 0.0);
+    // C % 4 == 0: the four-channel apply kernel, groups = images.
+    run_instance_norm(&ctx, &mut r, [3, 7, 5, 8], 0.5);
 }
 
 #[test]

@@ -59,7 +59,19 @@ pub struct CropSamplerConfig {
     pub targets: Vec<usize>,
     /// The target's rotations (occluders are always uniformly rotated).
     pub rotations: RotationPrior,
+    /// Crops are rendered from copies of the meshes simplified (`dpod_mesh::simplify_colored`)
+    /// until they deviate by this fraction of the model's bounding-box diagonal, and their
+    /// vertex colours by [`CROP_MESH_COLOR_TOLERANCE`]; 0 renders the meshes as they are. Poses
+    /// and boxes come from the full meshes either way.
+    pub mesh_tolerance: f64,
 }
+
+/// [`CropSamplerConfig::mesh_tolerance`] of training runs: 0.5 % of the diagonal, about a
+/// third of a pixel in a 64-pixel crop of the object.
+pub const DEFAULT_CROP_MESH_TOLERANCE: f64 = 0.005;
+/// Colour deviation (per channel, colours in [0, 1]) that the crop meshes' simplification
+/// weighs as much as the geometric tolerance: about 10 / 255.
+pub const CROP_MESH_COLOR_TOLERANCE: f32 = 0.04;
 
 impl Default for CropSamplerConfig {
     /// 128-pixel crops, LM-O's camera, 350–1500 mm (the training issue's default).
@@ -81,6 +93,7 @@ impl Default for CropSamplerConfig {
             modality: Modality::Rgb,
             targets: Vec::new(),
             rotations: RotationPrior::Uniform,
+            mesh_tolerance: 0.0,
         }
     }
 }
@@ -237,7 +250,36 @@ impl CropSampler {
             }
         }
         config.rotations.validate().map_err(SynthError::Config)?;
-        let refs: Vec<&Mesh> = models.iter().map(|m| &m.mesh).collect();
+        let tol = config.mesh_tolerance;
+        if !(tol.is_finite() && (0.0..1.0).contains(&tol)) {
+            return Err(SynthError::Config(format!(
+                "mesh_tolerance must be in [0, 1), not {tol}"
+            )));
+        }
+        let simplified: Vec<Mesh> = if tol > 0.0 {
+            models
+                .iter()
+                .enumerate()
+                .map(|(i, m)| {
+                    let diag = DVec3::from_array(m.frame.size).length();
+                    dpod_mesh::simplify_colored(
+                        &m.mesh,
+                        (tol * diag) as f32,
+                        CROP_MESH_COLOR_TOLERANCE,
+                        0,
+                    )
+                    .map(|s| s.mesh)
+                    .map_err(|e| SynthError::Config(format!("model {i}: {e}")))
+                })
+                .collect::<Result<_, _>>()?
+        } else {
+            Vec::new()
+        };
+        let refs: Vec<&Mesh> = if tol > 0.0 {
+            simplified.iter().collect()
+        } else {
+            models.iter().map(|m| &m.mesh).collect()
+        };
         let store = MeshStore::new(&ctx, &refs)?;
         Ok(Self {
             renderer: Renderer::new(ctx),

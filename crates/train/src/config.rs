@@ -48,6 +48,15 @@ pub struct SamplerConfig {
     /// `{"view_sphere": {"elevation": [low, high], "roll": max}}` in degrees.
     #[serde(skip_serializing_if = "RotationConfig::is_uniform")]
     pub rotations: RotationConfig,
+    /// The crops are rendered from copies of the meshes simplified until they deviate by this
+    /// fraction of the model's bounding-box diagonal (geometry and vertex colours, see
+    /// `CropSamplerConfig::mesh_tolerance`); 0 renders the meshes as loaded. Default 0.005.
+    #[serde(skip_serializing_if = "is_default_mesh_tolerance")]
+    pub mesh_tolerance: f64,
+}
+
+fn is_default_mesh_tolerance(t: &f64) -> bool {
+    *t == dpod_synth::DEFAULT_CROP_MESH_TOLERANCE
 }
 
 /// The config-file form of [`dpod_synth::RotationPrior`].
@@ -88,6 +97,7 @@ impl Default for SamplerConfig {
             occluder_probability: 0.5,
             max_occlusion: 0.6,
             rotations: RotationConfig::Uniform,
+            mesh_tolerance: dpod_synth::DEFAULT_CROP_MESH_TOLERANCE,
         }
     }
 }

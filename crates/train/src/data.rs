@@ -78,6 +78,7 @@ pub fn sampler_config(cfg: &TrainConfig) -> CropSamplerConfig {
         // The run's object is model 0 (see `trainer`); the others only occlude.
         targets: vec![0],
         rotations: s.rotations.prior(),
+        mesh_tolerance: s.mesh_tolerance,
         ..Default::default()
     }
 }

@@ -34,7 +34,9 @@ pub use detect::{
     train_detector, validate_detector, DetectNetwork, DetectSummary, DetectTrainConfig, SceneConfig,
 };
 pub use log::{LogRow, TrainLog};
-pub use trainer::{train, TrainOptions, TrainSummary};
+pub use trainer::{
+    initial_weights, run_models, run_network, run_sampler, train, TrainOptions, TrainSummary,
+};
 pub use validate::{validate, ValidationMetrics};
 
 use std::path::Path;

@@ -11,7 +11,7 @@ use dpod_synth::{Backgrounds, CropSample, CropSampler};
 use glam::DVec3;
 
 use crate::checkpoint::same_config_but_steps;
-use crate::data::{load_synth_models, model_ids, sampler_config};
+use crate::data::{load_synth_models, model_ids, sampler_config, LoadedModel};
 use crate::validate::ValidationObject;
 use crate::{validate, Checkpoint, LogRow, TrainConfig, TrainError, TrainLog, ValidationMetrics};
 
@@ -67,14 +67,7 @@ pub fn train(
     let ckpt_path = opts.out.join("checkpoint.safetensors");
     let log_path = opts.out.join("log.csv");
 
-    // Models: the object first (the sampler's target), then the occluders.
-    let mut ids = vec![cfg.object];
-    let occluders = match &cfg.occluders {
-        Some(o) => o.clone(),
-        None => model_ids(&cfg.models)?,
-    };
-    ids.extend(occluders.into_iter().filter(|&i| i != cfg.object));
-    let loaded = load_synth_models(&cfg.models, &ids)?;
+    let loaded = run_models(cfg)?;
     let target = &loaded[0];
     let frame = NocsFrame::new(
         DVec3::from_array(target.model.frame.min),
@@ -103,12 +96,7 @@ pub fn train(
     let cam = &cfg.sampler.camera;
     let camera = Camera::new(cam.fx, cam.fy, cam.cx, cam.cy);
 
-    let backgrounds = match &cfg.backgrounds {
-        Some(d) => Backgrounds::from_dir(d)?,
-        None => Backgrounds::procedural(),
-    };
-    let models = loaded.into_iter().map(|l| l.model).collect();
-    let mut sampler = CropSampler::new(ctx.clone(), models, backgrounds, sampler_config(cfg))?;
+    let mut sampler = run_sampler(ctx.clone(), cfg, loaded)?;
     let val_set: Vec<CropSample> =
         sampler.sample(cfg.seed ^ VALIDATION_SEED, 0, cfg.validation_samples)?;
 
@@ -131,36 +119,11 @@ pub fn train(
         log.truncate_after(ck.step);
         (ck.weights, ck.step, Some(ck.adam), log)
     } else {
-        let mut w = match &cfg.init_weights {
-            Some(p) => {
-                let w = CenetWeights::load(p)?;
-                if w.config != cfg.network {
-                    return Err(TrainError::Config(format!(
-                        "init_weights {} has network {:?}, the config asks for {:?}",
-                        p.display(),
-                        w.config,
-                        cfg.network
-                    )));
-                }
-                w
-            }
-            None => CenetWeights::init(&cfg.network, cfg.seed, InitMode::Kaiming)?,
-        };
-        if let Some(p) = &cfg.pretrained_encoder {
-            w.load_encoder(p)?;
-        }
-        (w, 0, None, TrainLog::default())
+        (initial_weights(cfg)?, 0, None, TrainLog::default())
     };
-    let mut net = TrainableCenet::new(ctx.clone(), &weights)?;
+    let mut net = run_network(ctx.clone(), cfg, &weights)?;
     if let Some(a) = &adam_state {
         net.set_optimizer_state(a)?;
-    }
-    let frozen = net.freeze(&cfg.frozen);
-    if !cfg.frozen.is_empty() && frozen == 0 {
-        return Err(TrainError::Config(format!(
-            "frozen prefixes {:?} match no layer",
-            cfg.frozen
-        )));
     }
     std::fs::write(opts.out.join("config.json"), &cfg_json)
         .map_err(|e| TrainError::io(&opts.out.join("config.json"), e))?;
@@ -277,6 +240,77 @@ pub fn train(
         validation: last_val,
         model,
     })
+}
+
+/// The models of a run: the object first (the sampler's target), then the occluders.
+pub fn run_models(cfg: &TrainConfig) -> Result<Vec<LoadedModel>, TrainError> {
+    let mut ids = vec![cfg.object];
+    let occluders = match &cfg.occluders {
+        Some(o) => o.clone(),
+        None => model_ids(&cfg.models)?,
+    };
+    ids.extend(occluders.into_iter().filter(|&i| i != cfg.object));
+    load_synth_models(&cfg.models, &ids)
+}
+
+/// The crop sampler of a run over `models` (from [`run_models`]) and its backgrounds.
+pub fn run_sampler(
+    ctx: Arc<GpuContext>,
+    cfg: &TrainConfig,
+    models: Vec<LoadedModel>,
+) -> Result<CropSampler, TrainError> {
+    let backgrounds = match &cfg.backgrounds {
+        Some(d) => Backgrounds::from_dir(d)?,
+        None => Backgrounds::procedural(),
+    };
+    let models = models.into_iter().map(|l| l.model).collect();
+    Ok(CropSampler::new(
+        ctx,
+        models,
+        backgrounds,
+        sampler_config(cfg),
+    )?)
+}
+
+/// The weights a fresh run starts from: `init_weights`, or initialised from the seed, then the
+/// pretrained encoder where the config names one.
+pub fn initial_weights(cfg: &TrainConfig) -> Result<CenetWeights, TrainError> {
+    let mut w = match &cfg.init_weights {
+        Some(p) => {
+            let w = CenetWeights::load(p)?;
+            if w.config != cfg.network {
+                return Err(TrainError::Config(format!(
+                    "init_weights {} has network {:?}, the config asks for {:?}",
+                    p.display(),
+                    w.config,
+                    cfg.network
+                )));
+            }
+            w
+        }
+        None => CenetWeights::init(&cfg.network, cfg.seed, InitMode::Kaiming)?,
+    };
+    if let Some(p) = &cfg.pretrained_encoder {
+        w.load_encoder(p)?;
+    }
+    Ok(w)
+}
+
+/// `weights` uploaded for training, the config's layers frozen.
+pub fn run_network(
+    ctx: Arc<GpuContext>,
+    cfg: &TrainConfig,
+    weights: &CenetWeights,
+) -> Result<TrainableCenet, TrainError> {
+    let mut net = TrainableCenet::new(ctx, weights)?;
+    let frozen = net.freeze(&cfg.frozen);
+    if !cfg.frozen.is_empty() && frozen == 0 {
+        return Err(TrainError::Config(format!(
+            "frozen prefixes {:?} match no layer",
+            cfg.frozen
+        )));
+    }
+    Ok(net)
 }
 
 /// A resumed run may end at any step from its checkpoint's on, not before.

@@ -17,6 +17,8 @@ use crate::{Conv2d, ConvKind, ConvSpec, Recorder, Result, Tensor};
 const PARTIAL_BYTES: usize = 32 << 20;
 /// Parameter-gradient invocations aimed for when choosing the chunk count.
 const TARGET_INVOCATIONS: usize = 8192;
+/// Below this many (tap, ci octet) rows the texture dW kernel runs 8-invocation workgroups.
+const SMALL_WGRAD_TILES: usize = 48;
 
 #[repr(C)]
 #[derive(Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
@@ -211,6 +213,7 @@ impl Recorder {
             b.clear(dx.buffer());
             return Ok(dx);
         }
+        self.count_conv_flops(layer.flops(n, h, w));
         let mut p = geometry(layer, x_shape, oh, ow);
         let s = &layer.spec;
         if self.dx_as_texture_conv(b, dy, layer, &dx, &p)?
@@ -434,7 +437,7 @@ impl Recorder {
         Ok(true)
     }
 
-    /// Records a texture weight-gradient kernel `shader` (bindings: x texture, dy texture,
+    /// Records entry point `entry` of a texture weight-gradient kernel `shader` (bindings: x texture, dy texture,
     /// partial sums `[nchunk][wlen]` with `nchunk` and `wlen` from `p`, params) and adds the
     /// chunks in order into `grad_w`.
     #[allow(clippy::too_many_arguments)]
@@ -442,6 +445,7 @@ impl Recorder {
         &mut self,
         b: &mut Batch<'_>,
         shader: &str,
+        entry: &str,
         x: &Tensor,
         dy: &Tensor,
         p: &GradParams,
@@ -455,7 +459,7 @@ impl Recorder {
         let ub = self.uniform(p);
         b.dispatch(
             shader,
-            "main",
+            entry,
             &[
                 dpod_gpu::wgpu::BindingResource::TextureView(&xv),
                 dpod_gpu::wgpu::BindingResource::TextureView(&dv),
@@ -501,10 +505,13 @@ impl Recorder {
         if rows == 0 || ow == 0 {
             return Ok(());
         }
+        self.count_conv_flops(layer.flops(x.n, x.h, x.w));
         let mut p = geometry(layer, x.shape(), oh, ow);
         let taps = layer.kh * layer.kw;
+        // (The kernel's pixel arithmetic is exact below 2^24 pixels.)
         let tex = matches!(layer.kind, ConvKind::Gemm | ConvKind::GemmStorage)
             && layer.cout.is_multiple_of(16)
+            && rows * ow < 1 << 24
             && self.texture_input_fits(x)
             && self.texture_input_fits(dy);
         let dw_tex = layer.kind == ConvKind::Depthwise
@@ -528,26 +535,41 @@ impl Recorder {
             } else {
                 "nn/grad/conv_wgrad_dw3_s2_tex.wgsl"
             };
-            self.wgrad_texture(b, shader, x, dy, &p, [g[0], g[1], u(quads)], grad_w)?;
+            let grid = [g[0], g[1], u(quads)];
+            self.wgrad_texture(b, shader, "main", x, dy, &p, grid, grad_w)?;
         }
         if tex {
             // Texture kernel: invocations are (tap, ci octet) rows, workgroup_id.z = (chunk,
-            // block of 16 output channels).
+            // block of 16 output channels); chunks are ranges of the flattened dy pixels.
+            // Workgroups of 8 where a 64-wide one would be mostly clamped copies.
             let tiles = taps * layer.cin / 8;
             let nblk = layer.cout_pad / 16;
+            let wg = if tiles < SMALL_WGRAD_TILES { 8 } else { 64 };
+            let pixels = rows * ow;
             let max_chunks = (PARTIAL_BYTES / 4 / wlen).max(1);
             let nchunk = TARGET_INVOCATIONS
-                .div_ceil(tiles.next_multiple_of(64) * nblk)
-                .clamp(1, rows)
+                .div_ceil(tiles.next_multiple_of(wg) * nblk)
+                .clamp(1, pixels.div_ceil(8))
                 .min(max_chunks)
+                .min((u32::MAX as usize) / pixels)
                 .min(self.ctx().limits.max_compute_workgroups_per_dimension as usize / nblk);
             p.v[NCHUNK] = u(nchunk);
-            p.v[ROWS] = u(rows);
+            p.v[ROWS] = u(pixels);
             p.v[TILES] = u(tiles);
             p.v[WLEN] = u(wlen);
-            let g = self.ctx().grid_1d(tiles as u64, 64);
+            let g = self.ctx().grid_1d(tiles as u64, wg as u32);
             let grid = [g[0], g[1], u(nchunk * nblk)];
-            self.wgrad_texture(b, "nn/grad/conv_wgrad_tex.wgsl", x, dy, &p, grid, grad_w)?;
+            let entry = if wg == 8 { "main_small" } else { "main" };
+            self.wgrad_texture(
+                b,
+                "nn/grad/conv_wgrad_tex.wgsl",
+                entry,
+                x,
+                dy,
+                &p,
+                grid,
+                grad_w,
+            )?;
         }
         let (shader, tiles) = match layer.kind {
             ConvKind::Gemm | ConvKind::GemmStorage => {

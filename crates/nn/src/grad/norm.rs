@@ -186,8 +186,6 @@ impl Recorder {
         beta: &GpuBuffer<f32>,
     ) -> Result<Tensor> {
         let out = self.tensor(x.shape())?;
-        // instnorm_apply with "images" of P pixels x 1: stats index g * C + c.
-        let pa = p16(&[u(stats.groups), u(stats.pixels), 1, u(x.c), 0, u(x.len())]);
         let bufs = [
             x.into(),
             (&stats.buf).into(),
@@ -195,7 +193,16 @@ impl Recorder {
             beta.into(),
             (&out).into(),
         ];
-        self.dispatch_1d(b, "nn/instnorm_apply.wgsl", &bufs, &pa, x.len())?;
+        if x.c.is_multiple_of(4) {
+            // Four channels per invocation, the same arithmetic.
+            let quads = x.len() / 4;
+            let pa = p16(&[u(stats.groups), u(stats.pixels), u(x.c), 0, u(quads)]);
+            self.dispatch_1d(b, "nn/grad/norm_apply_v4.wgsl", &bufs, &pa, quads)?;
+        } else {
+            // instnorm_apply with "images" of P pixels x 1: stats index g * C + c.
+            let pa = p16(&[u(stats.groups), u(stats.pixels), 1, u(x.c), 0, u(x.len())]);
+            self.dispatch_1d(b, "nn/instnorm_apply.wgsl", &bufs, &pa, x.len())?;
+        }
         Ok(out)
     }
 
