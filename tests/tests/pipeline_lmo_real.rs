@@ -15,13 +15,15 @@ use dpod_data::{BopDataset, Scene};
 use dpod_eval::{EvalConfig, EvalModels};
 use dpod_tests::{data_dir, gpu};
 
-/// Measured with ground-truth boxes (383 crops, 381 poses, 365 targets): AR_MSSD 0.010,
-/// AR_MSPD 0.142, ADD(-S) 0.016; mean mask IoU 0.676 against 0.592 for the box as the mask;
-/// median correspondence error 47.2 mm (the model centre as every prediction: 50.2 mm).
-const GT_AR_MSPD_FLOOR: f64 = 0.10;
+/// Measured with ground-truth boxes (383 crops, 379 poses, 365 targets; the ape after its
+/// stage 3): AR_MSSD 0.034, AR_MSPD 0.196, ADD(-S) 0.027; mean mask IoU 0.672 against 0.592
+/// for the box as the mask; median correspondence error 47.2 mm (the model centre as every
+/// prediction: 50.2 mm). Before the ape's stage 3: AR_MSPD 0.142.
+const GT_AR_MSPD_FLOOR: f64 = 0.17;
 /// With the built-in detector's boxes (206 detections, 68 on an instance of their object):
-/// AR_MSPD 0.016, mean mask IoU 0.749 against 0.495 for the box.
-const BUILTIN_AR_MSPD_FLOOR: f64 = 0.008;
+/// AR_MSPD 0.038 (0.016 before the ape's stage 3), mean mask IoU 0.745 against 0.495 for the
+/// box.
+const BUILTIN_AR_MSPD_FLOOR: f64 = 0.03;
 /// How far CENet's real-image masks must beat the box taken as the mask (mean IoU).
 const MASK_OVER_BOX: f64 = 0.05;
 

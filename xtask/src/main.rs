@@ -16,8 +16,10 @@
 //!   arguments go to every `dpod train` run (e.g. `--resume` after an interruption).
 //! - `train-lmo`: retrains the eight LM-O CENets (synthetic data only) one after the other, each
 //!   in two stages: `assets/lmo/cenet/obj_*/train.json` in `target/train-lmo/`, then
-//!   `finetune.json` from its result in `target/train-lmo-ft/`; writes each model (as bf16),
-//!   both stages' logs and curves (`finetune_` prefix) and the validation metrics into its
+//!   `finetune.json` from its result in `target/train-lmo-ft/`, and where there is a
+//!   `stage3.json`, that from stage 2's result in `target/train-lmo-s3/`; writes each model of
+//!   the last stage (as bf16), every stage's logs and curves (`finetune_`, `stage3_` prefixes)
+//!   and the validation metrics into its
 //!   `assets/lmo/cenet/obj_*` folder. Extra arguments go to every `dpod train` run.
 use std::path::Path;
 use std::process::{Command, ExitCode};
@@ -189,7 +191,9 @@ fn train_lmo(extra: &[String]) -> Result<(), String> {
         let dir = Path::new("assets/lmo/cenet").join(format!("obj_{id:06}"));
         // Stage 1 (train.json) from the pretrained encoder, stage 2 (finetune.json, whose
         // `init_weights` names stage 1's model) on the view sphere.
-        let stages = [
+        // Where a `stage3.json` exists, a third stage continues from stage 2's model and is
+        // the one shipped.
+        let mut stages = vec![
             ("train.json", Path::new("target/train-lmo"), ""),
             (
                 "finetune.json",
@@ -197,7 +201,11 @@ fn train_lmo(extra: &[String]) -> Result<(), String> {
                 "finetune_",
             ),
         ];
-        for (config, root, prefix) in stages {
+        if dir.join("stage3.json").exists() {
+            stages.push(("stage3.json", Path::new("target/train-lmo-s3"), "stage3_"));
+        }
+        let last = stages.last().expect("two stages at least").1;
+        for (config, root, prefix) in stages.iter().copied() {
             let out = root.join(format!("obj_{id:06}"));
             let mut train = dpod_release(&["train", "--config"]);
             train.arg(dir.join(config)).arg("--out").arg(&out);
@@ -208,7 +216,7 @@ fn train_lmo(extra: &[String]) -> Result<(), String> {
                     .map_err(|e| format!("copying {} to {}: {e}", src.display(), dst.display()))?;
             }
         }
-        let out = Path::new("target/train-lmo-ft").join(format!("obj_{id:06}"));
+        let out = last.join(format!("obj_{id:06}"));
         // Shipped as bf16 (half the file; `dpod convert-weights`).
         let mut convert = dpod_release(&["convert-weights", "--storage", "bf16", "--input"]);
         convert

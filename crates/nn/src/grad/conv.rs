@@ -15,8 +15,10 @@ use crate::{Conv2d, ConvKind, ConvSpec, Recorder, Result, Tensor};
 
 /// Most bytes of one chunked partial-sum scratch buffer (lavapipe binds at most 128 MiB).
 const PARTIAL_BYTES: usize = 32 << 20;
-/// Parameter-gradient invocations aimed for when choosing the chunk count.
+/// Parameter-gradient invocations aimed for when choosing the chunk count (GPUs).
 const TARGET_INVOCATIONS: usize = 8192;
+/// The same on CPU adapters (lavapipe).
+const CPU_TARGET_INVOCATIONS: usize = 2048;
 /// Below this many (tap, ci octet) rows the texture dW kernel runs 8-invocation workgroups.
 const SMALL_WGRAD_TILES: usize = 48;
 
@@ -522,7 +524,8 @@ impl Recorder {
             // 3x3 depthwise texture kernel: one invocation per (chunk, channel quad).
             let quads = layer.cout / 4;
             let max_chunks = (PARTIAL_BYTES / 4 / wlen).max(1);
-            let nchunk = TARGET_INVOCATIONS
+            let nchunk = self
+                .target_invocations()
                 .div_ceil(quads)
                 .clamp(1, rows)
                 .min(max_chunks);
@@ -547,7 +550,8 @@ impl Recorder {
             let wg = if tiles < SMALL_WGRAD_TILES { 8 } else { 64 };
             let pixels = rows * ow;
             let max_chunks = (PARTIAL_BYTES / 4 / wlen).max(1);
-            let nchunk = TARGET_INVOCATIONS
+            let nchunk = self
+                .target_invocations()
                 .div_ceil(tiles.next_multiple_of(wg) * nblk)
                 .clamp(1, pixels.div_ceil(8))
                 .min(max_chunks)
@@ -595,7 +599,8 @@ impl Recorder {
             ),
         };
         let max_chunks = (PARTIAL_BYTES / 4 / wlen).max(1);
-        let nchunk = TARGET_INVOCATIONS
+        let nchunk = self
+            .target_invocations()
             .div_ceil(tiles * taps)
             .clamp(1, rows)
             .min(max_chunks);
@@ -618,7 +623,8 @@ impl Recorder {
         if let Some(gb) = grad_b {
             let blen = gb.len();
             // Bias: one invocation per (chunk, channel); aim for enough of them.
-            let bchunk = TARGET_INVOCATIONS
+            let bchunk = self
+                .target_invocations()
                 .div_ceil(blen)
                 .clamp(1, rows)
                 .min((PARTIAL_BYTES / 4 / blen).max(1));
@@ -636,6 +642,17 @@ impl Recorder {
             self.reduce_chunks(b, &bpart, gb, bchunk)?;
         }
         Ok(())
+    }
+
+    /// Parameter-gradient invocations aimed for when choosing a chunk count: a CPU adapter
+    /// runs few at once (cores x SIMD lanes), and every extra chunk costs the reduction a
+    /// pass over the weights (train_step bench, lavapipe: backward 860 -> 720 ms per step).
+    fn target_invocations(&self) -> usize {
+        if self.ctx().adapter.device_type == "Cpu" {
+            CPU_TARGET_INVOCATIONS
+        } else {
+            TARGET_INVOCATIONS
+        }
     }
 
     /// `grad[e] += Σ_c partial[c][e]` in chunk order.
