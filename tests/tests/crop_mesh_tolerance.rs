@@ -13,6 +13,7 @@ fn simplified_crop_meshes_keep_the_training_targets() {
     };
     let ctx = dpod_tests::gpu();
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let infos = dpod_mesh::load_models_info(&data.join("lmo/models/models_info.json")).unwrap();
     let (mut ious, mut nocs_errs, mut rgb_errs) = (Vec::new(), Vec::new(), Vec::new());
     for id in [1u32, 5, 6, 8, 9, 10, 11, 12] {
         let path = root.join(format!("assets/lmo/cenet/obj_{id:06}/train.json"));
@@ -21,7 +22,7 @@ fn simplified_crop_meshes_keep_the_training_targets() {
         cfg.backgrounds = Some(data.join("backgrounds"));
         assert_eq!(
             cfg.sampler.mesh_tolerance,
-            dpod_synth_default(),
+            dpod_train::SamplerConfig::default().mesh_tolerance,
             "{}: the shipped configs use the default tolerance",
             path.display()
         );
@@ -34,10 +35,7 @@ fn simplified_crop_meshes_keep_the_training_targets() {
         };
         let full = sample(0.0);
         let simple = sample(cfg.sampler.mesh_tolerance);
-        let size = {
-            let info = dpod_mesh::load_models_info(&cfg.models.join("models_info.json")).unwrap();
-            info[&id].size
-        };
+        let size = infos[&id].size;
         let mut obj_iou = Vec::new();
         for (a, b) in full.iter().zip(&simple) {
             assert_eq!(a.pose, b.pose, "object {id}: the same poses");
@@ -91,8 +89,4 @@ fn simplified_crop_meshes_keep_the_training_targets() {
     assert!(mean(&ious) > 0.97, "mask IoU {}", mean(&ious));
     assert!(median < 1.0, "median NOCS difference {median} mm");
     assert!(mean(&rgb_errs) < 4.0, "RGB difference {}", mean(&rgb_errs));
-}
-
-fn dpod_synth_default() -> f64 {
-    dpod_train::SamplerConfig::default().mesh_tolerance
 }

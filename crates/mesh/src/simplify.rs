@@ -80,7 +80,7 @@ fn simplify_impl(
             meshopt::SimplifyOptions::ErrorAbsolute,
             Some(&mut error),
         )
-    } else if max_error_mm > 0.0 {
+    } else {
         meshopt::simplify_decoder(
             &indices,
             &welded,
@@ -89,8 +89,6 @@ fn simplify_impl(
             meshopt::SimplifyOptions::ErrorAbsolute,
             Some(&mut error),
         )
-    } else {
-        indices
     };
     // Compact: the used vertices in order of first use.
     let mut new_index = vec![u32::MAX; unique];

@@ -256,29 +256,28 @@ impl CropSampler {
                 "mesh_tolerance must be in [0, 1), not {tol}"
             )));
         }
-        let simplified: Vec<Mesh> = if tol > 0.0 {
-            models
-                .iter()
-                .enumerate()
-                .map(|(i, m)| {
-                    let diag = DVec3::from_array(m.frame.size).length();
-                    dpod_mesh::simplify_colored(
-                        &m.mesh,
-                        (tol * diag) as f32,
-                        CROP_MESH_COLOR_TOLERANCE,
-                        0,
-                    )
-                    .map(|s| s.mesh)
-                    .map_err(|e| SynthError::Config(format!("model {i}: {e}")))
-                })
-                .collect::<Result<_, _>>()?
-        } else {
-            Vec::new()
-        };
-        let refs: Vec<&Mesh> = if tol > 0.0 {
-            simplified.iter().collect()
-        } else {
-            models.iter().map(|m| &m.mesh).collect()
+        let simplified: Option<Vec<Mesh>> = (tol > 0.0)
+            .then(|| {
+                models
+                    .iter()
+                    .enumerate()
+                    .map(|(i, m)| {
+                        let diag = DVec3::from_array(m.frame.size).length();
+                        dpod_mesh::simplify_colored(
+                            &m.mesh,
+                            (tol * diag) as f32,
+                            CROP_MESH_COLOR_TOLERANCE,
+                            0,
+                        )
+                        .map(|s| s.mesh)
+                        .map_err(|e| SynthError::Config(format!("model {i}: {e}")))
+                    })
+                    .collect::<Result<_, _>>()
+            })
+            .transpose()?;
+        let refs: Vec<&Mesh> = match &simplified {
+            Some(meshes) => meshes.iter().collect(),
+            None => models.iter().map(|m| &m.mesh).collect(),
         };
         let store = MeshStore::new(&ctx, &refs)?;
         Ok(Self {

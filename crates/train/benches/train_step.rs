@@ -15,10 +15,10 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use dpod_cenet::{StepProfile, TrainTargets};
+use dpod_cenet::StepProfile;
 use dpod_gpu::GpuContext;
 use dpod_nn::AdamConfig;
-use dpod_train::{initial_weights, run_models, run_network, run_sampler, TrainConfig};
+use dpod_train::{initial_weights, run_models, run_network, run_sampler, CropBatch, TrainConfig};
 
 fn main() {
     let steps: u64 = std::env::args()
@@ -85,27 +85,23 @@ fn main() {
     let mut run = |profile: bool, acc: &mut StepProfile| -> (f64, f64, f64) {
         step += 1;
         let t = Instant::now();
-        let samples = sampler
-            .sample(cfg.seed, (step - 1) * bs as u64, bs)
-            .expect("crops");
-        let input: Vec<f32> = samples.iter().flat_map(|s| s.input.clone()).collect();
-        let mask: Vec<bool> = samples.iter().flat_map(|s| s.mask.clone()).collect();
-        let nocs: Vec<[f32; 3]> = samples.iter().flat_map(|s| s.nocs.clone()).collect();
+        let batch = CropBatch::new(
+            &sampler
+                .sample(cfg.seed, (step - 1) * bs as u64, bs)
+                .expect("crops"),
+        );
         let data_s = t.elapsed().as_secs_f64();
-        let targets = TrainTargets {
-            mask: &mask,
-            nocs: &nocs,
-        };
+        let (input, targets) = (&batch.input, batch.targets());
         let (lr, alpha) = (cfg.lr_at(step) as f32, cfg.alpha as f32);
         let flops0 = net.conv_flops();
         let t = Instant::now();
         if profile {
             let (_, p) = net
-                .train_step_profiled(&input, bs, &targets, alpha, &adam, lr, step)
+                .train_step_profiled(input, bs, &targets, alpha, &adam, lr, step)
                 .expect("step");
             add(acc, &p);
         } else {
-            net.train_step(&input, bs, &targets, alpha, &adam, lr, step)
+            net.train_step(input, bs, &targets, alpha, &adam, lr, step)
                 .expect("step");
         }
         let step_s = t.elapsed().as_secs_f64();

@@ -2,10 +2,11 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
+use dpod_cenet::TrainTargets;
 use dpod_geometry::Symmetries;
 use dpod_mesh::ModelInfo;
 use dpod_render::{Intrinsics, NocsFrame};
-use dpod_synth::{CropSamplerConfig, Modality, SynthModel};
+use dpod_synth::{CropSample, CropSamplerConfig, Modality, SynthModel};
 
 use crate::{TrainConfig, TrainError};
 
@@ -80,5 +81,39 @@ pub fn sampler_config(cfg: &TrainConfig) -> CropSamplerConfig {
         rotations: s.rotations.prior(),
         mesh_tolerance: s.mesh_tolerance,
         ..Default::default()
+    }
+}
+
+/// The crops of one training step laid out as [`dpod_cenet::TrainableCenet::train_step`] takes
+/// them: inputs NCHW, masks and NOCS targets crop-major.
+pub struct CropBatch {
+    pub input: Vec<f32>,
+    pub mask: Vec<bool>,
+    pub nocs: Vec<[f32; 3]>,
+}
+
+impl CropBatch {
+    pub fn new(samples: &[CropSample]) -> Self {
+        Self {
+            input: samples
+                .iter()
+                .flat_map(|s| s.input.iter().copied())
+                .collect(),
+            mask: samples
+                .iter()
+                .flat_map(|s| s.mask.iter().copied())
+                .collect(),
+            nocs: samples
+                .iter()
+                .flat_map(|s| s.nocs.iter().copied())
+                .collect(),
+        }
+    }
+
+    pub fn targets(&self) -> TrainTargets<'_> {
+        TrainTargets {
+            mask: &self.mask,
+            nocs: &self.nocs,
+        }
     }
 }

@@ -3,7 +3,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
 
-use dpod_cenet::{Cenet, CenetWeights, InitMode, TrainTargets, TrainableCenet};
+use dpod_cenet::{Cenet, CenetWeights, InitMode, TrainableCenet};
 use dpod_geometry::{Camera, NocsFrame, PointSet};
 use dpod_gpu::GpuContext;
 use dpod_nn::AdamConfig;
@@ -11,7 +11,7 @@ use dpod_synth::{Backgrounds, CropSample, CropSampler};
 use glam::DVec3;
 
 use crate::checkpoint::same_config_but_steps;
-use crate::data::{load_synth_models, model_ids, sampler_config, LoadedModel};
+use crate::data::{load_synth_models, model_ids, sampler_config, CropBatch, LoadedModel};
 use crate::validate::ValidationObject;
 use crate::{validate, Checkpoint, LogRow, TrainConfig, TrainError, TrainLog, ValidationMetrics};
 
@@ -141,27 +141,12 @@ pub fn train(
     while step < end {
         step += 1;
         let t0 = Instant::now();
-        let samples = sampler.sample(cfg.seed, (step - 1) * bs as u64, bs)?;
-        let input: Vec<f32> = samples
-            .iter()
-            .flat_map(|s| s.input.iter().copied())
-            .collect();
-        let mask: Vec<bool> = samples
-            .iter()
-            .flat_map(|s| s.mask.iter().copied())
-            .collect();
-        let nocs: Vec<[f32; 3]> = samples
-            .iter()
-            .flat_map(|s| s.nocs.iter().copied())
-            .collect();
+        let batch = CropBatch::new(&sampler.sample(cfg.seed, (step - 1) * bs as u64, bs)?);
         let lr = cfg.lr_at(step);
         let loss = net.train_step(
-            &input,
+            &batch.input,
             bs,
-            &TrainTargets {
-                mask: &mask,
-                nocs: &nocs,
-            },
+            &batch.targets(),
             cfg.alpha as f32,
             &adam,
             lr as f32,
