@@ -7,7 +7,8 @@
 // wt: [F][B_pad] (B padded to 16 with zero weights), bias [B_pad] (padding = -1e30, so padded
 // bins never win and add nothing to the sum). One invocation handles 4 consecutive pixels,
 // 8 logits at a time (each weight load feeds 4 pixels), with an online (running max)
-// softmax per pixel.
+// softmax per pixel; the argmax's neighbours' logits are kept as the bins go by (no second
+// pass over the features).
 // P16: a = (m, f, b, b_pad), b = (x_cstride, x_coff, 0, 0).
 #include "nn/common.wgsl"
 @group(0) @binding(0) var<storage, read> x: array<vec4<f32>>;
@@ -17,29 +18,17 @@
 @group(0) @binding(4) var<storage, read_write> prob: array<f32>;
 @group(0) @binding(5) var<uniform> p: P16;
 
-// The logit of bin b at the pixel whose features start at vec4 index xb.
-fn logit(xb: u32, b: u32) -> f32 {
-    let cq = p.a.w / 4u;
-    var l = bias[b / 4u][b % 4u];
-    for (var c = 0u; c < p.a.y / 4u; c++) {
-        let xv = x[xb + c];
-        let wi = 4u * c * cq + b / 4u;
-        l += xv.x * wt[wi][b % 4u] + xv.y * wt[wi + cq][b % 4u] + xv.z * wt[wi + 2u * cq][b % 4u]
-            + xv.w * wt[wi + 3u * cq][b % 4u];
-    }
-    return l;
-}
-
-// Probabilities of the neighbours of bin am and the output writes for one pixel.
-fn finish(m: u32, xb: u32, mx: f32, sum: f32, am: u32) {
+// The outputs of one pixel: lo_l and hi_l are the logits of bins am - 1 and am + 1 (kept
+// during the pass; ignored where the neighbour does not exist).
+fn finish(m: u32, mx: f32, sum: f32, am: u32, lo_l: f32, hi_l: f32) {
     let inv = 1.0 / sum;
     var lo = 0.0;
     if (am > 0u) {
-        lo = exp(logit(xb, am - 1u) - mx) * inv;
+        lo = exp(lo_l - mx) * inv;
     }
     var hi = 0.0;
     if (am + 1u < p.a.z) {
-        hi = exp(logit(xb, am + 1u) - mx) * inv;
+        hi = exp(hi_l - mx) * inv;
     }
     idx[m] = am;
     prob[3u * m] = lo;
@@ -59,18 +48,34 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     var mx0 = -3.4028235e38;
     var sum0 = 0.0;
     var am0 = 0u;
+    var lp0 = 0.0;
+    var lo0 = 0.0;
+    var hi0 = 0.0;
+    var pend0 = false;
     let xb1 = min(g + 1u, p.a.x - 1u) * cs + co;
     var mx1 = -3.4028235e38;
     var sum1 = 0.0;
     var am1 = 0u;
+    var lp1 = 0.0;
+    var lo1 = 0.0;
+    var hi1 = 0.0;
+    var pend1 = false;
     let xb2 = min(g + 2u, p.a.x - 1u) * cs + co;
     var mx2 = -3.4028235e38;
     var sum2 = 0.0;
     var am2 = 0u;
+    var lp2 = 0.0;
+    var lo2 = 0.0;
+    var hi2 = 0.0;
+    var pend2 = false;
     let xb3 = min(g + 3u, p.a.x - 1u) * cs + co;
     var mx3 = -3.4028235e38;
     var sum3 = 0.0;
     var am3 = 0u;
+    var lp3 = 0.0;
+    var lo3 = 0.0;
+    var hi3 = 0.0;
+    var pend3 = false;
     for (var q0 = 0u; q0 < cq; q0 += 2u) {
         let b0 = bias[q0 + 0u];
         let b1 = bias[q0 + 1u];
@@ -151,111 +156,143 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
         }
         { let l = a0_0.x; let gt = l > mx0; let ex = exp(-abs(l - mx0));
           sum0 = select(sum0 + ex, sum0 * ex + 1.0, gt);
-          am0 = select(am0, (q0 + 0u) * 4u + 0u, gt); mx0 = select(mx0, l, gt); }
+          am0 = select(am0, (q0 + 0u) * 4u + 0u, gt); mx0 = select(mx0, l, gt);
+          hi0 = select(hi0, l, pend0); pend0 = gt; lo0 = select(lo0, lp0, gt); lp0 = l; }
         { let l = a0_0.y; let gt = l > mx0; let ex = exp(-abs(l - mx0));
           sum0 = select(sum0 + ex, sum0 * ex + 1.0, gt);
-          am0 = select(am0, (q0 + 0u) * 4u + 1u, gt); mx0 = select(mx0, l, gt); }
+          am0 = select(am0, (q0 + 0u) * 4u + 1u, gt); mx0 = select(mx0, l, gt);
+          hi0 = select(hi0, l, pend0); pend0 = gt; lo0 = select(lo0, lp0, gt); lp0 = l; }
         { let l = a0_0.z; let gt = l > mx0; let ex = exp(-abs(l - mx0));
           sum0 = select(sum0 + ex, sum0 * ex + 1.0, gt);
-          am0 = select(am0, (q0 + 0u) * 4u + 2u, gt); mx0 = select(mx0, l, gt); }
+          am0 = select(am0, (q0 + 0u) * 4u + 2u, gt); mx0 = select(mx0, l, gt);
+          hi0 = select(hi0, l, pend0); pend0 = gt; lo0 = select(lo0, lp0, gt); lp0 = l; }
         { let l = a0_0.w; let gt = l > mx0; let ex = exp(-abs(l - mx0));
           sum0 = select(sum0 + ex, sum0 * ex + 1.0, gt);
-          am0 = select(am0, (q0 + 0u) * 4u + 3u, gt); mx0 = select(mx0, l, gt); }
+          am0 = select(am0, (q0 + 0u) * 4u + 3u, gt); mx0 = select(mx0, l, gt);
+          hi0 = select(hi0, l, pend0); pend0 = gt; lo0 = select(lo0, lp0, gt); lp0 = l; }
         { let l = a0_1.x; let gt = l > mx0; let ex = exp(-abs(l - mx0));
           sum0 = select(sum0 + ex, sum0 * ex + 1.0, gt);
-          am0 = select(am0, (q0 + 1u) * 4u + 0u, gt); mx0 = select(mx0, l, gt); }
+          am0 = select(am0, (q0 + 1u) * 4u + 0u, gt); mx0 = select(mx0, l, gt);
+          hi0 = select(hi0, l, pend0); pend0 = gt; lo0 = select(lo0, lp0, gt); lp0 = l; }
         { let l = a0_1.y; let gt = l > mx0; let ex = exp(-abs(l - mx0));
           sum0 = select(sum0 + ex, sum0 * ex + 1.0, gt);
-          am0 = select(am0, (q0 + 1u) * 4u + 1u, gt); mx0 = select(mx0, l, gt); }
+          am0 = select(am0, (q0 + 1u) * 4u + 1u, gt); mx0 = select(mx0, l, gt);
+          hi0 = select(hi0, l, pend0); pend0 = gt; lo0 = select(lo0, lp0, gt); lp0 = l; }
         { let l = a0_1.z; let gt = l > mx0; let ex = exp(-abs(l - mx0));
           sum0 = select(sum0 + ex, sum0 * ex + 1.0, gt);
-          am0 = select(am0, (q0 + 1u) * 4u + 2u, gt); mx0 = select(mx0, l, gt); }
+          am0 = select(am0, (q0 + 1u) * 4u + 2u, gt); mx0 = select(mx0, l, gt);
+          hi0 = select(hi0, l, pend0); pend0 = gt; lo0 = select(lo0, lp0, gt); lp0 = l; }
         { let l = a0_1.w; let gt = l > mx0; let ex = exp(-abs(l - mx0));
           sum0 = select(sum0 + ex, sum0 * ex + 1.0, gt);
-          am0 = select(am0, (q0 + 1u) * 4u + 3u, gt); mx0 = select(mx0, l, gt); }
+          am0 = select(am0, (q0 + 1u) * 4u + 3u, gt); mx0 = select(mx0, l, gt);
+          hi0 = select(hi0, l, pend0); pend0 = gt; lo0 = select(lo0, lp0, gt); lp0 = l; }
         { let l = a1_0.x; let gt = l > mx1; let ex = exp(-abs(l - mx1));
           sum1 = select(sum1 + ex, sum1 * ex + 1.0, gt);
-          am1 = select(am1, (q0 + 0u) * 4u + 0u, gt); mx1 = select(mx1, l, gt); }
+          am1 = select(am1, (q0 + 0u) * 4u + 0u, gt); mx1 = select(mx1, l, gt);
+          hi1 = select(hi1, l, pend1); pend1 = gt; lo1 = select(lo1, lp1, gt); lp1 = l; }
         { let l = a1_0.y; let gt = l > mx1; let ex = exp(-abs(l - mx1));
           sum1 = select(sum1 + ex, sum1 * ex + 1.0, gt);
-          am1 = select(am1, (q0 + 0u) * 4u + 1u, gt); mx1 = select(mx1, l, gt); }
+          am1 = select(am1, (q0 + 0u) * 4u + 1u, gt); mx1 = select(mx1, l, gt);
+          hi1 = select(hi1, l, pend1); pend1 = gt; lo1 = select(lo1, lp1, gt); lp1 = l; }
         { let l = a1_0.z; let gt = l > mx1; let ex = exp(-abs(l - mx1));
           sum1 = select(sum1 + ex, sum1 * ex + 1.0, gt);
-          am1 = select(am1, (q0 + 0u) * 4u + 2u, gt); mx1 = select(mx1, l, gt); }
+          am1 = select(am1, (q0 + 0u) * 4u + 2u, gt); mx1 = select(mx1, l, gt);
+          hi1 = select(hi1, l, pend1); pend1 = gt; lo1 = select(lo1, lp1, gt); lp1 = l; }
         { let l = a1_0.w; let gt = l > mx1; let ex = exp(-abs(l - mx1));
           sum1 = select(sum1 + ex, sum1 * ex + 1.0, gt);
-          am1 = select(am1, (q0 + 0u) * 4u + 3u, gt); mx1 = select(mx1, l, gt); }
+          am1 = select(am1, (q0 + 0u) * 4u + 3u, gt); mx1 = select(mx1, l, gt);
+          hi1 = select(hi1, l, pend1); pend1 = gt; lo1 = select(lo1, lp1, gt); lp1 = l; }
         { let l = a1_1.x; let gt = l > mx1; let ex = exp(-abs(l - mx1));
           sum1 = select(sum1 + ex, sum1 * ex + 1.0, gt);
-          am1 = select(am1, (q0 + 1u) * 4u + 0u, gt); mx1 = select(mx1, l, gt); }
+          am1 = select(am1, (q0 + 1u) * 4u + 0u, gt); mx1 = select(mx1, l, gt);
+          hi1 = select(hi1, l, pend1); pend1 = gt; lo1 = select(lo1, lp1, gt); lp1 = l; }
         { let l = a1_1.y; let gt = l > mx1; let ex = exp(-abs(l - mx1));
           sum1 = select(sum1 + ex, sum1 * ex + 1.0, gt);
-          am1 = select(am1, (q0 + 1u) * 4u + 1u, gt); mx1 = select(mx1, l, gt); }
+          am1 = select(am1, (q0 + 1u) * 4u + 1u, gt); mx1 = select(mx1, l, gt);
+          hi1 = select(hi1, l, pend1); pend1 = gt; lo1 = select(lo1, lp1, gt); lp1 = l; }
         { let l = a1_1.z; let gt = l > mx1; let ex = exp(-abs(l - mx1));
           sum1 = select(sum1 + ex, sum1 * ex + 1.0, gt);
-          am1 = select(am1, (q0 + 1u) * 4u + 2u, gt); mx1 = select(mx1, l, gt); }
+          am1 = select(am1, (q0 + 1u) * 4u + 2u, gt); mx1 = select(mx1, l, gt);
+          hi1 = select(hi1, l, pend1); pend1 = gt; lo1 = select(lo1, lp1, gt); lp1 = l; }
         { let l = a1_1.w; let gt = l > mx1; let ex = exp(-abs(l - mx1));
           sum1 = select(sum1 + ex, sum1 * ex + 1.0, gt);
-          am1 = select(am1, (q0 + 1u) * 4u + 3u, gt); mx1 = select(mx1, l, gt); }
+          am1 = select(am1, (q0 + 1u) * 4u + 3u, gt); mx1 = select(mx1, l, gt);
+          hi1 = select(hi1, l, pend1); pend1 = gt; lo1 = select(lo1, lp1, gt); lp1 = l; }
         { let l = a2_0.x; let gt = l > mx2; let ex = exp(-abs(l - mx2));
           sum2 = select(sum2 + ex, sum2 * ex + 1.0, gt);
-          am2 = select(am2, (q0 + 0u) * 4u + 0u, gt); mx2 = select(mx2, l, gt); }
+          am2 = select(am2, (q0 + 0u) * 4u + 0u, gt); mx2 = select(mx2, l, gt);
+          hi2 = select(hi2, l, pend2); pend2 = gt; lo2 = select(lo2, lp2, gt); lp2 = l; }
         { let l = a2_0.y; let gt = l > mx2; let ex = exp(-abs(l - mx2));
           sum2 = select(sum2 + ex, sum2 * ex + 1.0, gt);
-          am2 = select(am2, (q0 + 0u) * 4u + 1u, gt); mx2 = select(mx2, l, gt); }
+          am2 = select(am2, (q0 + 0u) * 4u + 1u, gt); mx2 = select(mx2, l, gt);
+          hi2 = select(hi2, l, pend2); pend2 = gt; lo2 = select(lo2, lp2, gt); lp2 = l; }
         { let l = a2_0.z; let gt = l > mx2; let ex = exp(-abs(l - mx2));
           sum2 = select(sum2 + ex, sum2 * ex + 1.0, gt);
-          am2 = select(am2, (q0 + 0u) * 4u + 2u, gt); mx2 = select(mx2, l, gt); }
+          am2 = select(am2, (q0 + 0u) * 4u + 2u, gt); mx2 = select(mx2, l, gt);
+          hi2 = select(hi2, l, pend2); pend2 = gt; lo2 = select(lo2, lp2, gt); lp2 = l; }
         { let l = a2_0.w; let gt = l > mx2; let ex = exp(-abs(l - mx2));
           sum2 = select(sum2 + ex, sum2 * ex + 1.0, gt);
-          am2 = select(am2, (q0 + 0u) * 4u + 3u, gt); mx2 = select(mx2, l, gt); }
+          am2 = select(am2, (q0 + 0u) * 4u + 3u, gt); mx2 = select(mx2, l, gt);
+          hi2 = select(hi2, l, pend2); pend2 = gt; lo2 = select(lo2, lp2, gt); lp2 = l; }
         { let l = a2_1.x; let gt = l > mx2; let ex = exp(-abs(l - mx2));
           sum2 = select(sum2 + ex, sum2 * ex + 1.0, gt);
-          am2 = select(am2, (q0 + 1u) * 4u + 0u, gt); mx2 = select(mx2, l, gt); }
+          am2 = select(am2, (q0 + 1u) * 4u + 0u, gt); mx2 = select(mx2, l, gt);
+          hi2 = select(hi2, l, pend2); pend2 = gt; lo2 = select(lo2, lp2, gt); lp2 = l; }
         { let l = a2_1.y; let gt = l > mx2; let ex = exp(-abs(l - mx2));
           sum2 = select(sum2 + ex, sum2 * ex + 1.0, gt);
-          am2 = select(am2, (q0 + 1u) * 4u + 1u, gt); mx2 = select(mx2, l, gt); }
+          am2 = select(am2, (q0 + 1u) * 4u + 1u, gt); mx2 = select(mx2, l, gt);
+          hi2 = select(hi2, l, pend2); pend2 = gt; lo2 = select(lo2, lp2, gt); lp2 = l; }
         { let l = a2_1.z; let gt = l > mx2; let ex = exp(-abs(l - mx2));
           sum2 = select(sum2 + ex, sum2 * ex + 1.0, gt);
-          am2 = select(am2, (q0 + 1u) * 4u + 2u, gt); mx2 = select(mx2, l, gt); }
+          am2 = select(am2, (q0 + 1u) * 4u + 2u, gt); mx2 = select(mx2, l, gt);
+          hi2 = select(hi2, l, pend2); pend2 = gt; lo2 = select(lo2, lp2, gt); lp2 = l; }
         { let l = a2_1.w; let gt = l > mx2; let ex = exp(-abs(l - mx2));
           sum2 = select(sum2 + ex, sum2 * ex + 1.0, gt);
-          am2 = select(am2, (q0 + 1u) * 4u + 3u, gt); mx2 = select(mx2, l, gt); }
+          am2 = select(am2, (q0 + 1u) * 4u + 3u, gt); mx2 = select(mx2, l, gt);
+          hi2 = select(hi2, l, pend2); pend2 = gt; lo2 = select(lo2, lp2, gt); lp2 = l; }
         { let l = a3_0.x; let gt = l > mx3; let ex = exp(-abs(l - mx3));
           sum3 = select(sum3 + ex, sum3 * ex + 1.0, gt);
-          am3 = select(am3, (q0 + 0u) * 4u + 0u, gt); mx3 = select(mx3, l, gt); }
+          am3 = select(am3, (q0 + 0u) * 4u + 0u, gt); mx3 = select(mx3, l, gt);
+          hi3 = select(hi3, l, pend3); pend3 = gt; lo3 = select(lo3, lp3, gt); lp3 = l; }
         { let l = a3_0.y; let gt = l > mx3; let ex = exp(-abs(l - mx3));
           sum3 = select(sum3 + ex, sum3 * ex + 1.0, gt);
-          am3 = select(am3, (q0 + 0u) * 4u + 1u, gt); mx3 = select(mx3, l, gt); }
+          am3 = select(am3, (q0 + 0u) * 4u + 1u, gt); mx3 = select(mx3, l, gt);
+          hi3 = select(hi3, l, pend3); pend3 = gt; lo3 = select(lo3, lp3, gt); lp3 = l; }
         { let l = a3_0.z; let gt = l > mx3; let ex = exp(-abs(l - mx3));
           sum3 = select(sum3 + ex, sum3 * ex + 1.0, gt);
-          am3 = select(am3, (q0 + 0u) * 4u + 2u, gt); mx3 = select(mx3, l, gt); }
+          am3 = select(am3, (q0 + 0u) * 4u + 2u, gt); mx3 = select(mx3, l, gt);
+          hi3 = select(hi3, l, pend3); pend3 = gt; lo3 = select(lo3, lp3, gt); lp3 = l; }
         { let l = a3_0.w; let gt = l > mx3; let ex = exp(-abs(l - mx3));
           sum3 = select(sum3 + ex, sum3 * ex + 1.0, gt);
-          am3 = select(am3, (q0 + 0u) * 4u + 3u, gt); mx3 = select(mx3, l, gt); }
+          am3 = select(am3, (q0 + 0u) * 4u + 3u, gt); mx3 = select(mx3, l, gt);
+          hi3 = select(hi3, l, pend3); pend3 = gt; lo3 = select(lo3, lp3, gt); lp3 = l; }
         { let l = a3_1.x; let gt = l > mx3; let ex = exp(-abs(l - mx3));
           sum3 = select(sum3 + ex, sum3 * ex + 1.0, gt);
-          am3 = select(am3, (q0 + 1u) * 4u + 0u, gt); mx3 = select(mx3, l, gt); }
+          am3 = select(am3, (q0 + 1u) * 4u + 0u, gt); mx3 = select(mx3, l, gt);
+          hi3 = select(hi3, l, pend3); pend3 = gt; lo3 = select(lo3, lp3, gt); lp3 = l; }
         { let l = a3_1.y; let gt = l > mx3; let ex = exp(-abs(l - mx3));
           sum3 = select(sum3 + ex, sum3 * ex + 1.0, gt);
-          am3 = select(am3, (q0 + 1u) * 4u + 1u, gt); mx3 = select(mx3, l, gt); }
+          am3 = select(am3, (q0 + 1u) * 4u + 1u, gt); mx3 = select(mx3, l, gt);
+          hi3 = select(hi3, l, pend3); pend3 = gt; lo3 = select(lo3, lp3, gt); lp3 = l; }
         { let l = a3_1.z; let gt = l > mx3; let ex = exp(-abs(l - mx3));
           sum3 = select(sum3 + ex, sum3 * ex + 1.0, gt);
-          am3 = select(am3, (q0 + 1u) * 4u + 2u, gt); mx3 = select(mx3, l, gt); }
+          am3 = select(am3, (q0 + 1u) * 4u + 2u, gt); mx3 = select(mx3, l, gt);
+          hi3 = select(hi3, l, pend3); pend3 = gt; lo3 = select(lo3, lp3, gt); lp3 = l; }
         { let l = a3_1.w; let gt = l > mx3; let ex = exp(-abs(l - mx3));
           sum3 = select(sum3 + ex, sum3 * ex + 1.0, gt);
-          am3 = select(am3, (q0 + 1u) * 4u + 3u, gt); mx3 = select(mx3, l, gt); }
+          am3 = select(am3, (q0 + 1u) * 4u + 3u, gt); mx3 = select(mx3, l, gt);
+          hi3 = select(hi3, l, pend3); pend3 = gt; lo3 = select(lo3, lp3, gt); lp3 = l; }
     }
     if (g + 0u < p.a.x) {
-        finish(g + 0u, xb0, mx0, sum0, am0);
+        finish(g + 0u, mx0, sum0, am0, lo0, hi0);
     }
     if (g + 1u < p.a.x) {
-        finish(g + 1u, xb1, mx1, sum1, am1);
+        finish(g + 1u, mx1, sum1, am1, lo1, hi1);
     }
     if (g + 2u < p.a.x) {
-        finish(g + 2u, xb2, mx2, sum2, am2);
+        finish(g + 2u, mx2, sum2, am2, lo2, hi2);
     }
     if (g + 3u < p.a.x) {
-        finish(g + 3u, xb3, mx3, sum3, am3);
+        finish(g + 3u, mx3, sum3, am3, lo3, hi3);
     }
 }

@@ -428,6 +428,53 @@ impl Cenet {
     }
 }
 
+/// The outputs of a recorded, not yet read [`Cenet`] pass: the mask probabilities and the
+/// three fused bin heads.
+struct PendingOutput {
+    n: usize,
+    mask: Tensor,
+    preds: Vec<dpod_nn::BinPrediction>,
+}
+
+impl PendingOutput {
+    /// Buffers read per pass: the mask, then index and probabilities of each bin head.
+    const BUFFERS: usize = 7;
+
+    fn buffers(&self) -> Vec<(&dpod_gpu::wgpu::Buffer, u64)> {
+        let mut v = vec![(self.mask.buffer().buffer(), self.mask.buffer().size_bytes())];
+        for p in &self.preds {
+            v.push((p.index.buffer(), p.index.size_bytes()));
+            v.push((p.prob.buffer(), p.prob.size_bytes()));
+        }
+        v
+    }
+
+    /// The output from the bytes read for [`PendingOutput::buffers`].
+    fn output(&self, net: &Cenet, bytes: &[Vec<u8>]) -> CenetOutput {
+        let f32s = |b: &[u8]| -> Vec<f32> { bytemuck::pod_collect_to_vec(b) };
+        let m = f32s(&bytes[0]);
+        let mask_prob = m.chunks_exact(2).map(|p| p[1]).collect();
+        let mut bin: [Vec<u32>; 3] = Default::default();
+        let mut bin_prob: [Vec<f32>; 3] = Default::default();
+        let mut neighbours: [Vec<[f32; 2]>; 3] = Default::default();
+        for d in 0..3 {
+            bin[d] = bytemuck::pod_collect_to_vec(&bytes[1 + 2 * d]);
+            let pr = f32s(&bytes[2 + 2 * d]);
+            bin_prob[d] = pr.chunks_exact(3).map(|q| q[1]).collect();
+            neighbours[d] = pr.chunks_exact(3).map(|q| [q[0], q[2]]).collect();
+        }
+        CenetOutput {
+            n: self.n,
+            size: net.config.input_size,
+            bins: net.config.bins,
+            mask_prob,
+            bin,
+            bin_prob,
+            neighbours,
+        }
+    }
+}
+
 fn five(v: Vec<Tensor>) -> [Tensor; 5] {
     v.try_into()
         .unwrap_or_else(|v: Vec<Tensor>| panic!("{} skip features, expected 5", v.len()))
@@ -458,43 +505,82 @@ impl Cenet {
 
     /// One submission of [`Cenet::forward`].
     fn forward_chunk(&mut self, input_nchw: &[f32], n: usize) -> Result<CenetOutput, NetError> {
-        let x = self.upload(input_nchw, n)?;
         let ctx = self.ctx.clone();
         let mut b = ctx.batch("cenet forward");
+        let pending = self.record_forward(&mut b, input_nchw, n)?;
+        let bytes = b.submit_and_read(&pending.buffers())?;
+        Ok(pending.output(self, &bytes))
+    }
+
+    /// Records one pass over `n` crops into `b` (uploading the input); its outputs are read
+    /// after the submission ([`PendingOutput::output`]).
+    fn record_forward(
+        &mut self,
+        b: &mut Batch<'_>,
+        input_nchw: &[f32],
+        n: usize,
+    ) -> Result<PendingOutput, NetError> {
+        let x = self.upload(input_nchw, n)?;
         self.rec.begin();
-        let skips = self.encode(&mut b, &x)?;
-        let feats = self.decode(&mut b, &skips)?;
+        let skips = self.encode(b, &x)?;
+        let feats = self.decode(b, &skips)?;
         let rec = &mut self.rec;
         let mask_logits = self
             .mask_head
-            .run(rec, &mut b, &feats[0], Activation::None, None)?;
-        let mask = rec.softmax(&mut b, &mask_logits)?;
+            .run(rec, b, &feats[0], Activation::None, None)?;
+        let mask = rec.softmax(b, &mask_logits)?;
         let mut preds = Vec::new();
         for d in 0..3 {
             let f = &feats[if feats.len() == 1 { 0 } else { d + 1 }];
-            preds.push(rec.bin_head(&mut b, f, &self.bin_heads[d])?);
+            preds.push(rec.bin_head(b, f, &self.bin_heads[d])?);
         }
-        b.submit();
-        let m = mask.read_nhwc(&ctx)?;
-        let mask_prob = m.chunks_exact(2).map(|p| p[1]).collect();
-        let mut bin: [Vec<u32>; 3] = Default::default();
-        let mut bin_prob: [Vec<f32>; 3] = Default::default();
-        let mut neighbours: [Vec<[f32; 2]>; 3] = Default::default();
-        for (d, p) in preds.iter().enumerate() {
-            bin[d] = p.index.read(&ctx)?;
-            let pr = p.prob.read(&ctx)?;
-            bin_prob[d] = pr.chunks_exact(3).map(|q| q[1]).collect();
-            neighbours[d] = pr.chunks_exact(3).map(|q| [q[0], q[2]]).collect();
+        Ok(PendingOutput { n, mask, preds })
+    }
+
+    /// [`Cenet::forward`] of several networks (e.g. one per object of an image) in one
+    /// submission with one readback: `jobs[i]` is (network, NCHW input, crops). The networks
+    /// must share one GPU context. A job too large for one pass (or a first multi-crop pass,
+    /// which learns the pass's largest tensor) runs alone through [`Cenet::forward`]; the
+    /// outputs are the same either way.
+    pub fn forward_together(
+        jobs: &mut [(&mut Cenet, &[f32], usize)],
+    ) -> Result<Vec<CenetOutput>, NetError> {
+        let Some(ctx) = jobs.first().map(|j| j.0.ctx.clone()) else {
+            return Ok(Vec::new());
+        };
+        let mut out: Vec<Option<CenetOutput>> = (0..jobs.len()).map(|_| None).collect();
+        let mut together = Vec::new();
+        for (i, (net, input, n)) in jobs.iter_mut().enumerate() {
+            let one_pass = *n <= 1
+                || (net.rec.peak_floats_per_image() > 0
+                    && *n
+                        <= net
+                            .max_chunk
+                            .unwrap_or_else(|| net.rec.max_batch(net.rec.peak_floats_per_image())));
+            if one_pass && Arc::ptr_eq(&net.ctx, &ctx) {
+                together.push(i);
+            } else {
+                out[i] = Some(net.forward(input, *n)?);
+            }
         }
-        Ok(CenetOutput {
-            n,
-            size: self.config.input_size,
-            bins: self.config.bins,
-            mask_prob,
-            bin,
-            bin_prob,
-            neighbours,
-        })
+        if !together.is_empty() {
+            let mut b = ctx.batch("cenet forward (several networks)");
+            let mut pending = Vec::with_capacity(together.len());
+            for &i in &together {
+                let (net, input, n) = &mut jobs[i];
+                pending.push(net.record_forward(&mut b, input, *n)?);
+            }
+            let buffers: Vec<_> = pending.iter().flat_map(|p| p.buffers()).collect();
+            let bytes = b.submit_and_read(&buffers)?;
+            for ((p, &i), bytes) in pending
+                .iter()
+                .zip(&together)
+                .zip(bytes.chunks(PendingOutput::BUFFERS))
+            {
+                out[i] = Some(p.output(jobs[i].0, bytes));
+            }
+        }
+        Ok(out.into_iter().map(|o| o.expect("every job ran")).collect())
     }
 
     /// As [`Cenet::forward`] but with plain 1×1 convs for every head, returning all logits

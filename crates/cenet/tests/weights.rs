@@ -248,6 +248,64 @@ fn forward_in_chunks_equals_one_submission() {
     }
 }
 
+/// Several networks in one submission ([`Cenet::forward_together`], as `dpod estimate` runs an
+/// image's objects) give each network's own [`Cenet::forward`] outputs, bit for bit: a
+/// MobileNetV2 and a ResNet of different sizes, one crop and three crops, poisoned outputs.
+#[test]
+fn networks_together_equal_each_alone() {
+    let cfgs = [
+        CenetConfig::small(EncoderKind::MobilenetV2, 0.5, 64, 32),
+        CenetConfig::small(EncoderKind::Resnet18, 0.25, 64, 16),
+        CenetConfig::small(EncoderKind::MobilenetV2, 0.5, 64, 32),
+    ];
+    let crops = [1usize, 3, 1];
+    let mut nets: Vec<Cenet> = cfgs
+        .iter()
+        .enumerate()
+        .map(|(i, c)| {
+            let w = CenetWeights::init(c, 20 + i as u64, InitMode::Random).unwrap();
+            let mut net = Cenet::new(ctx(), &w).unwrap();
+            net.set_poison(Some(f32::NAN));
+            net
+        })
+        .collect();
+    let inputs: Vec<Vec<f32>> = cfgs
+        .iter()
+        .zip(crops)
+        .enumerate()
+        .map(|(k, (c, n))| {
+            (0..n * 3 * c.input_size * c.input_size)
+                .map(|i| ((i as f32) * 0.011 + k as f32).sin())
+                .collect()
+        })
+        .collect();
+    let alone: Vec<_> = nets
+        .iter_mut()
+        .zip(&inputs)
+        .zip(crops)
+        .map(|((net, x), n)| net.forward(x, n).unwrap())
+        .collect();
+    // Twice: the second time from the recorders' reused buffers.
+    for _ in 0..2 {
+        let mut jobs: Vec<(&mut Cenet, &[f32], usize)> = nets
+            .iter_mut()
+            .zip(&inputs)
+            .zip(crops)
+            .map(|((net, x), n)| (net, x.as_slice(), n))
+            .collect();
+        let together = Cenet::forward_together(&mut jobs).unwrap();
+        assert_eq!(together.len(), alone.len());
+        for (t, a) in together.iter().zip(&alone) {
+            assert_eq!(t.n, a.n);
+            assert_eq!(t.mask_prob, a.mask_prob);
+            assert_eq!(t.bin, a.bin);
+            assert_eq!(t.bin_prob, a.bin_prob);
+            assert_eq!(t.neighbours, a.neighbours);
+            assert!(t.mask_prob.iter().all(|v| v.is_finite()));
+        }
+    }
+}
+
 #[test]
 fn bf16_rounds_to_nearest_even_and_keeps_nan() {
     assert_eq!(to_bf16(1.0), 0x3F80);

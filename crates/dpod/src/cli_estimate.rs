@@ -377,13 +377,15 @@ pub fn run(args: &EstimateArgs) -> Result<()> {
     journal.remove()?;
     let per = |t: f64| 1e3 * t / times.images.max(1) as f64;
     println!(
-        "{} poses for {} images ({:.0} ms per image: detector {:.0} ms, pipeline {:.0} ms, \
-         refinement {:.0} ms) -> {} and {}",
+        "{} poses for {} images ({:.0} ms per image: detector {:.0} ms, pipeline {:.0} ms \
+         (correspondences {:.0} ms, poses {:.0} ms), refinement {:.0} ms) -> {} and {}",
         all.len(),
         times.images,
         per(times.load + times.detect + times.pipeline + times.refine),
         per(times.detect),
         per(times.pipeline),
+        per(times.correspondences),
+        per(times.solve),
         per(times.refine),
         args.out.display(),
         jpath.display()

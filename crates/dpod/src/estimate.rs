@@ -199,6 +199,12 @@ pub struct StageTimes {
     /// ICP refinement (within `pipeline`), or the multi-view refiner (after it).
     pub refine: f64,
     pub pipeline: f64,
+    /// Within `pipeline`: cropping + CENet + decoding the correspondences.
+    #[serde(default)]
+    pub correspondences: f64,
+    /// Within `pipeline`: PnP- or Kabsch-RANSAC on the correspondences.
+    #[serde(default)]
+    pub solve: f64,
     pub images: usize,
 }
 
@@ -209,6 +215,8 @@ impl StageTimes {
         self.detect += other.detect;
         self.refine += other.refine;
         self.pipeline += other.pipeline;
+        self.correspondences += other.correspondences;
+        self.solve += other.solve;
         self.images += other.images;
     }
 
@@ -219,6 +227,8 @@ impl StageTimes {
             detect: self.detect - before.detect,
             refine: self.refine - before.refine,
             pipeline: self.pipeline - before.pipeline,
+            correspondences: self.correspondences - before.correspondences,
+            solve: self.solve - before.solve,
             images: self.images - before.images,
         }
     }
@@ -400,6 +410,8 @@ pub fn estimate_images(
         } else {
             pipeline.estimate(&image, &dets)?
         };
+        times.correspondences += pipeline.last_times.correspondences;
+        times.solve += pipeline.last_times.solve;
         let crops = std::mem::take(&mut pipeline.last_correspondences);
         if let (Some(models), Some(d)) = (icp, &depth) {
             let t = Instant::now();

@@ -18,6 +18,7 @@ use dpod_geometry::{
     KabschRansacOptions, NocsFrame, PnpRansacOptions, Pose,
 };
 use dpod_render::{Intrinsics, MeshStore, RenderInstance, RenderOptions, Renderer, View, NO_HIT};
+use rayon::prelude::*;
 
 /// How a pose is computed from correspondences.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -103,6 +104,17 @@ pub struct Pipeline<P> {
     /// Keep each call's crops and correspondences in `last_correspondences` (overlays).
     pub keep_correspondences: bool,
     pub last_correspondences: Vec<CropCorrespondences>,
+    /// Seconds the last [`Pipeline::estimate`] spent per stage.
+    pub last_times: PipelineTimes,
+}
+
+/// Seconds of one [`Pipeline::estimate`] call per stage.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct PipelineTimes {
+    /// Cropping, the correspondence predictor (CENet) and decoding.
+    pub correspondences: f64,
+    /// PnP- or Kabsch-RANSAC.
+    pub solve: f64,
 }
 
 impl<P: CorrespondencePredictor> Pipeline<P> {
@@ -115,6 +127,7 @@ impl<P: CorrespondencePredictor> Pipeline<P> {
             kabsch: KabschRansacOptions::default(),
             keep_correspondences: false,
             last_correspondences: Vec::new(),
+            last_times: PipelineTimes::default(),
         }
     }
 
@@ -150,11 +163,14 @@ impl<P: CorrespondencePredictor> Pipeline<P> {
                 ),
             }
         }
+        self.last_times = PipelineTimes::default();
         if crops.is_empty() {
             self.last_correspondences.clear();
             return Ok(Vec::new());
         }
+        let started = std::time::Instant::now();
         let corrs = self.predictor.predict(image, &crops)?;
+        let predicted = std::time::Instant::now();
         self.last_correspondences = if self.keep_correspondences {
             crops
                 .iter()
@@ -168,18 +184,29 @@ impl<P: CorrespondencePredictor> Pipeline<P> {
         } else {
             Vec::new()
         };
-        let mut out = Vec::new();
-        for ((det, _), c) in crops.iter().zip(corrs) {
-            let solved = match self.variant {
+        // The crops' solves are independent (each RANSAC has its own seeded stream), so they
+        // run in parallel: the same poses as one after the other, and the cores stay busy
+        // through each solve's sequential parts (local optimisation, the final refit).
+        let (variant, pnp, kabsch, camera) = (self.variant, self.pnp, self.kabsch, &image.camera);
+        let solved: Vec<_> = corrs
+            .par_iter()
+            .map(|c| match variant {
                 Variant::Rgb => {
-                    let (p2, p3) = pnp_pairs(&c);
-                    pnp_ransac(&image.camera, &p2, &p3, &self.pnp)
+                    let (p2, p3) = pnp_pairs(c);
+                    pnp_ransac(camera, &p2, &p3, &pnp)
                 }
                 Variant::RgbDKabsch | Variant::Rgbd => {
-                    let (m, cam) = kabsch_pairs(&c);
-                    kabsch_ransac(&m, &cam, &self.kabsch)
+                    let (m, cam) = kabsch_pairs(c);
+                    kabsch_ransac(&m, &cam, &kabsch)
                 }
-            };
+            })
+            .collect();
+        self.last_times = PipelineTimes {
+            correspondences: (predicted - started).as_secs_f64(),
+            solve: predicted.elapsed().as_secs_f64(),
+        };
+        let mut out = Vec::new();
+        for (((det, _), c), solved) in crops.iter().zip(&corrs).zip(solved) {
             match solved {
                 Ok(r) => out.push(PoseEstimate {
                     detection: *det,
@@ -350,13 +377,17 @@ impl CorrespondencePredictor for CenetPredictor {
     ) -> Result<Vec<Vec<Correspondence>>> {
         let mut out: Vec<Vec<Correspondence>> = vec![Vec::new(); crops.len()];
         let ids: std::collections::BTreeSet<u32> = crops.iter().map(|(d, _)| d.obj_id).collect();
-        for id in ids {
-            let (net, frame) = self
-                .networks
-                .get_mut(&id)
-                .with_context(|| format!("no CENet for object {id}"))?;
+        if let Some(id) = ids.iter().find(|id| !self.networks.contains_key(id)) {
+            bail!("no CENet for object {id}");
+        }
+        // Each object's crops as one input; all objects' networks run in one submission.
+        let mut jobs = Vec::new();
+        for (id, (net, frame)) in self.networks.iter_mut() {
+            if !ids.contains(id) {
+                continue;
+            }
             let which: Vec<usize> = (0..crops.len())
-                .filter(|&i| crops[i].0.obj_id == id)
+                .filter(|&i| crops[i].0.obj_id == *id)
                 .collect();
             let mut input = Vec::new();
             let depth_net = net.config().in_channels == 1;
@@ -381,7 +412,14 @@ impl CorrespondencePredictor for CenetPredictor {
                     )?);
                 }
             }
-            let pred = net.forward(&input, which.len())?;
+            jobs.push((net, &*frame, which, input));
+        }
+        let mut runs: Vec<(&mut dpod_cenet::Cenet, &[f32], usize)> = jobs
+            .iter_mut()
+            .map(|(net, _, which, input)| (&mut **net, input.as_slice(), which.len()))
+            .collect();
+        let preds = dpod_cenet::Cenet::forward_together(&mut runs)?;
+        for ((_, frame, which, _), pred) in jobs.iter().zip(&preds) {
             for (k, &i) in which.iter().enumerate() {
                 let depth = image
                     .depth

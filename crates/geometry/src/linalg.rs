@@ -4,7 +4,9 @@
 //! without a cap, and on NaN / infinite entries (or entries whose products overflow) they never
 //! converge: the thread spins forever. Every decomposition of the crate goes through these
 //! wrappers instead; they refuse non-finite input and give up after [`MAX_NITER`] sweeps.
-use nalgebra::{Complex, Matrix3, Matrix4, SMatrix, Schur, SymmetricEigen, Vector3, Vector4, SVD};
+#[cfg(test)]
+use nalgebra::{Complex, Matrix4, Schur, Vector4};
+use nalgebra::{Matrix3, SMatrix, SymmetricEigen, Vector3, SVD};
 
 /// Iteration cap of every decomposition (QR / Jacobi sweeps). Well-scaled 3×3 … 12×12
 /// matrices converge in a few dozen; the cap only matters for hostile input.
@@ -56,7 +58,9 @@ symmetric_eigen_fn!(symmetric_eigen3, 3);
 symmetric_eigen_fn!(symmetric_eigen12, 12);
 
 /// Complex eigenvalues of a 4×4 matrix (the quartic's companion matrix) by a capped Schur
-/// decomposition, `None` for non-finite input or no convergence.
+/// decomposition, `None` for non-finite input or no convergence (the reference of the P3P
+/// quartic solver's tests).
+#[cfg(test)]
 pub(crate) fn complex_eigenvalues4(m: &Matrix4<f64>) -> Option<Vector4<Complex<f64>>> {
     if !finite(m) {
         return None;

@@ -7,19 +7,125 @@ use crate::error::{check_finite2, check_finite3, GeomError, Result};
 use crate::kabsch::kabsch;
 use crate::pose::Pose;
 use glam::{DVec2, DVec3};
+#[cfg(test)]
 use nalgebra::Matrix4;
 
-/// Real roots of `a4 v⁴ + a3 v³ + a2 v² + a1 v + a0` (companion-matrix eigenvalues,
-/// each polished by two Newton steps).
+/// Real roots of `a4 v⁴ + a3 v³ + a2 v² + a1 v + a0` by Ferrari's method (closed form: a
+/// resolvent cubic, then two quadratics), each polished by two Newton steps. A complex pair
+/// whose imaginary part is below `1e-6 (1 + |re|)` counts as a double real root. About 10×
+/// cheaper than the companion matrix's eigenvalues ([`quartic_real_roots_companion`], the
+/// reference in the tests), which made up most of a P3P hypothesis.
 fn quartic_real_roots(c: [f64; 5]) -> Vec<f64> {
+    let Some([b3, b2, b1, b0]) = monic(c) else {
+        return Vec::new();
+    };
+    // v = y - s turns it into y⁴ + p y² + q y + r.
+    let s = b3 / 4.0;
+    let s2 = s * s;
+    let p = b2 - 6.0 * s2;
+    let q = b1 - 2.0 * b2 * s + 8.0 * s2 * s;
+    let r = b0 - b1 * s + b2 * s2 - 3.0 * s2 * s2;
+    // (y² + p/2 + m)² = (√(2m) y - h)² for a root m ≥ 0 of the resolvent
+    // m³ + p m² + (p²/4 - r) m - q²/8 (there is one: the cubic is ≤ 0 at 0), h = q / (2√(2m)).
+    let m = cubic_largest_real_root(p, p * p / 4.0 - r, -q * q / 8.0).max(0.0);
+    let sq = (2.0 * m).sqrt();
+    let scale = 1.0 + p.abs() + r.abs().sqrt();
+    let h = if sq > 1e-7 * scale {
+        q / (2.0 * sq)
+    } else {
+        // q ≈ 0: h² = (m + p/2)² - r without the 0/0.
+        ((m + p / 2.0).powi(2) - r).max(0.0).sqrt().copysign(q)
+    };
+    let mut out = Vec::with_capacity(4);
+    for (a, c) in [(-sq, p / 2.0 + m + h), (sq, p / 2.0 + m - h)] {
+        // y² + a y + c.
+        let d = a * a / 4.0 - c;
+        if d >= 0.0 {
+            let k = -a / 2.0 - d.sqrt().copysign(a);
+            let y2 = if k != 0.0 { c / k } else { 0.0 };
+            out.extend([k - s, y2 - s]);
+        } else {
+            let re = -a / 2.0 - s;
+            if (-d).sqrt() <= 1e-6 * (1.0 + re.abs()) {
+                out.extend([re, re]);
+            }
+        }
+    }
+    out.retain_mut(|v| {
+        *v = newton_polish(*v, [b3, b2, b1, b0]);
+        v.is_finite()
+    });
+    out
+}
+
+/// `[a3, a2, a1, a0] / a4`, or `None` when the leading coefficient vanishes or a
+/// coefficient is not finite.
+fn monic(c: [f64; 5]) -> Option<[f64; 4]> {
     let [a4, a3, a2, a1, a0] = c;
     if !(a4.abs() > 1e-14 * (a3.abs() + a2.abs() + a1.abs() + a0.abs())) {
-        return Vec::new();
+        return None;
     }
-    let (b3, b2, b1, b0) = (a3 / a4, a2 / a4, a1 / a4, a0 / a4);
-    if ![b3, b2, b1, b0].iter().all(|b| b.is_finite()) {
-        return Vec::new();
+    let b = [a3 / a4, a2 / a4, a1 / a4, a0 / a4];
+    b.iter().all(|b| b.is_finite()).then_some(b)
+}
+
+/// Two Newton steps on the monic quartic `v⁴ + b3 v³ + b2 v² + b1 v + b0`.
+fn newton_polish(mut v: f64, [b3, b2, b1, b0]: [f64; 4]) -> f64 {
+    for _ in 0..2 {
+        let f = (((v + b3) * v + b2) * v + b1) * v + b0;
+        let df = ((4.0 * v + 3.0 * b3) * v + 2.0 * b2) * v + b1;
+        if df.abs() > 1e-300 {
+            v -= f / df;
+        }
     }
+    v
+}
+
+/// The largest real root of `x³ + a2 x² + a1 x + a0` (Cardano / Viète, then two Newton steps).
+fn cubic_largest_real_root(a2: f64, a1: f64, a0: f64) -> f64 {
+    let sh = a2 / 3.0;
+    // x = t - a2/3: t³ + pp t + qq.
+    let pp = a1 - a2 * sh;
+    let qq = 2.0 * sh * sh * sh - sh * a1 + a0;
+    let disc = (qq / 2.0).powi(2) + (pp / 3.0).powi(3);
+    let t = if disc > 0.0 {
+        // One real root; the cube root of the larger-magnitude term avoids cancellation.
+        let u = (-qq / 2.0 - disc.sqrt().copysign(qq)).cbrt();
+        if u != 0.0 {
+            u - pp / (3.0 * u)
+        } else {
+            0.0
+        }
+    } else if pp < 0.0 {
+        // Three real roots: Viète's cosines; k = 0 is the largest.
+        let rr = (-pp / 3.0).sqrt();
+        let cos = (-qq / (2.0 * rr * rr * rr)).clamp(-1.0, 1.0);
+        2.0 * rr * (cos.acos() / 3.0).cos()
+    } else {
+        0.0
+    };
+    let mut x = t - sh;
+    for _ in 0..2 {
+        let f = ((x + a2) * x + a1) * x + a0;
+        let df = (3.0 * x + 2.0 * a2) * x + a1;
+        if df.abs() > 1e-300 {
+            let nx = x - f / df;
+            if nx.is_finite() {
+                x = nx;
+            }
+        }
+    }
+    x
+}
+
+/// Real roots of the quartic as the eigenvalues of its companion matrix (a capped Schur
+/// decomposition), each polished by two Newton steps: the slower reference of
+/// [`quartic_real_roots`].
+#[cfg(test)]
+fn quartic_real_roots_companion(c: [f64; 5]) -> Vec<f64> {
+    let Some([b3, b2, b1, b0]) = monic(c) else {
+        return Vec::new();
+    };
     let m = Matrix4::new(
         -b3, -b2, -b1, -b0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0,
     );
@@ -28,24 +134,11 @@ fn quartic_real_roots(c: [f64; 5]) -> Vec<f64> {
     let Some(ev) = crate::linalg::complex_eigenvalues4(&m) else {
         return Vec::new();
     };
-    let mut out = Vec::with_capacity(4);
-    for z in ev.iter() {
-        if z.im.abs() > 1e-6 * (1.0 + z.re.abs()) {
-            continue;
-        }
-        let mut v = z.re;
-        for _ in 0..2 {
-            let f = (((v + b3) * v + b2) * v + b1) * v + b0;
-            let df = ((4.0 * v + 3.0 * b3) * v + 2.0 * b2) * v + b1;
-            if df.abs() > 1e-300 {
-                v -= f / df;
-            }
-        }
-        if v.is_finite() {
-            out.push(v);
-        }
-    }
-    out
+    ev.iter()
+        .filter(|z| z.im.abs() <= 1e-6 * (1.0 + z.re.abs()))
+        .map(|z| newton_polish(z.re, [b3, b2, b1, b0]))
+        .filter(|v| v.is_finite())
+        .collect()
 }
 
 /// Largest magnitude of normalised image coordinates (`K⁻¹ [u v 1]`) the solvers accept:
@@ -82,36 +175,66 @@ pub(crate) fn check_normalized(x: &[DVec2]) -> Result<()> {
     }
 }
 
+/// Grunert's quartic in `v = s3 / s1` for three normalised image points and model points.
+struct Grunert {
+    /// Unit rays through the image points.
+    rays: [DVec3; 3],
+    /// Squared model distances `|X1 - X2|²`, `|X0 - X2|²`, `|X0 - X1|²`.
+    d2: [f64; 3],
+    /// Cosines of the angles between rays (1, 2), (0, 2), (0, 1).
+    cos: [f64; 3],
+    /// `(a² - c²) / b²`.
+    amc: f64,
+    /// Coefficients, highest degree first.
+    coeffs: [f64; 5],
+}
+
+impl Grunert {
+    fn new(x: &[DVec2; 3], pw: &[DVec3; 3]) -> Option<Self> {
+        if !x.iter().all(|p| p.is_finite()) || !pw.iter().all(|p| p.is_finite()) {
+            return None;
+        }
+        let j: [DVec3; 3] = std::array::from_fn(|i| DVec3::new(x[i].x, x[i].y, 1.0).normalize());
+        let a2 = (pw[1] - pw[2]).length_squared();
+        let b2 = (pw[0] - pw[2]).length_squared();
+        let c2 = (pw[0] - pw[1]).length_squared();
+        if !(a2 > 0.0 && b2 > 0.0 && c2 > 0.0) {
+            return None;
+        }
+        let (ca, cb, cg) = (j[1].dot(j[2]), j[0].dot(j[2]), j[0].dot(j[1]));
+        let amc = (a2 - c2) / b2;
+        let apc = (a2 + c2) / b2;
+        let bmc = (b2 - c2) / b2;
+        let bma = (b2 - a2) / b2;
+        let (a_b, c_b) = (a2 / b2, c2 / b2);
+        let coeffs = [
+            (amc - 1.0).powi(2) - 4.0 * c_b * ca * ca,
+            4.0 * (amc * (1.0 - amc) * cb - (1.0 - apc) * ca * cg + 2.0 * c_b * ca * ca * cb),
+            2.0 * (amc * amc - 1.0 + 2.0 * amc * amc * cb * cb + 2.0 * bmc * ca * ca
+                - 4.0 * apc * ca * cb * cg
+                + 2.0 * bma * cg * cg),
+            4.0 * (-amc * (1.0 + amc) * cb + 2.0 * a_b * cg * cg * cb - (1.0 - apc) * ca * cg),
+            (1.0 + amc).powi(2) - 4.0 * a_b * cg * cg,
+        ];
+        Some(Self {
+            rays: j,
+            d2: [a2, b2, c2],
+            cos: [ca, cb, cg],
+            amc,
+            coeffs,
+        })
+    }
+}
+
 /// Up to four poses with `x_i ∝ R X_i + t` for three normalised image points `x`
 /// (`K⁻¹ [u v 1]`) and model points `pw`.
 pub(crate) fn p3p(x: &[DVec2; 3], pw: &[DVec3; 3]) -> Vec<Pose> {
-    if !x.iter().all(|p| p.is_finite()) || !pw.iter().all(|p| p.is_finite()) {
+    let Some(g) = Grunert::new(x, pw) else {
         return Vec::new();
-    }
-    let j: [DVec3; 3] = std::array::from_fn(|i| DVec3::new(x[i].x, x[i].y, 1.0).normalize());
-    let a2 = (pw[1] - pw[2]).length_squared();
-    let b2 = (pw[0] - pw[2]).length_squared();
-    let c2 = (pw[0] - pw[1]).length_squared();
-    if !(a2 > 0.0 && b2 > 0.0 && c2 > 0.0) {
-        return Vec::new();
-    }
-    let (ca, cb, cg) = (j[1].dot(j[2]), j[0].dot(j[2]), j[0].dot(j[1]));
-    let amc = (a2 - c2) / b2;
-    let apc = (a2 + c2) / b2;
-    let bmc = (b2 - c2) / b2;
-    let bma = (b2 - a2) / b2;
-    let (a_b, c_b) = (a2 / b2, c2 / b2);
-    let coeffs = [
-        (amc - 1.0).powi(2) - 4.0 * c_b * ca * ca,
-        4.0 * (amc * (1.0 - amc) * cb - (1.0 - apc) * ca * cg + 2.0 * c_b * ca * ca * cb),
-        2.0 * (amc * amc - 1.0 + 2.0 * amc * amc * cb * cb + 2.0 * bmc * ca * ca
-            - 4.0 * apc * ca * cb * cg
-            + 2.0 * bma * cg * cg),
-        4.0 * (-amc * (1.0 + amc) * cb + 2.0 * a_b * cg * cg * cb - (1.0 - apc) * ca * cg),
-        (1.0 + amc).powi(2) - 4.0 * a_b * cg * cg,
-    ];
+    };
+    let (j, [a2, b2, c2], [ca, cb, cg], amc) = (g.rays, g.d2, g.cos, g.amc);
     let mut out = Vec::with_capacity(4);
-    for v in quartic_real_roots(coeffs) {
+    for v in quartic_real_roots(g.coeffs) {
         if v <= 0.0 {
             continue;
         }
@@ -215,6 +338,94 @@ mod tests {
     use super::*;
     use crate::pose::rotation_angle_between;
     use glam::DMat3;
+
+    /// Ferrari's roots against the companion matrix's on fresh random quartics: with 4, 2 or 0
+    /// real roots (products of random linear and quadratic factors, a random scale) and the
+    /// Grunert quartics of random P3P configurations, the same real roots to 1e-7 relative.
+    #[test]
+    fn ferrari_matches_companion_eigenvalues() {
+        use rand::{Rng, SeedableRng};
+        let seed: u64 = rand::random();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mul = |a: &[f64], b: &[f64]| -> Vec<f64> {
+            let mut o = vec![0.0; a.len() + b.len() - 1];
+            for (i, x) in a.iter().enumerate() {
+                for (j, y) in b.iter().enumerate() {
+                    o[i + j] += x * y;
+                }
+            }
+            o
+        };
+        let mut quartics = Vec::new();
+        for k in 0..3000 {
+            // Highest degree first.
+            let mut poly = vec![rng.random_range(0.1..10.0) * if k % 2 == 0 { 1.0 } else { -1.0 }];
+            for _ in 0..2 {
+                let f = if rng.random_bool(0.5) {
+                    let (r1, r2) = (rng.random_range(-5.0..5.0), rng.random_range(-5.0..5.0));
+                    vec![1.0, -(r1 + r2), r1 * r2]
+                } else {
+                    let (re, im): (f64, f64) =
+                        (rng.random_range(-5.0..5.0), rng.random_range(0.01..5.0));
+                    vec![1.0, -2.0 * re, re * re + im * im]
+                };
+                poly = mul(&poly, &f);
+            }
+            quartics.push([poly[0], poly[1], poly[2], poly[3], poly[4]]);
+        }
+        let mut p3p_cases = 0;
+        while p3p_cases < 2000 {
+            let pw: [DVec3; 3] = std::array::from_fn(|_| {
+                DVec3::new(
+                    rng.random_range(-80.0..80.0),
+                    rng.random_range(-80.0..80.0),
+                    rng.random_range(-80.0..80.0),
+                )
+            });
+            let t = DVec3::new(
+                rng.random_range(-100.0..100.0),
+                rng.random_range(-100.0..100.0),
+                rng.random_range(400.0..1500.0),
+            );
+            let x: [DVec2; 3] = std::array::from_fn(|i| {
+                let c = pw[i] + t;
+                DVec2::new(c.x / c.z, c.y / c.z)
+            });
+            if let Some(g) = Grunert::new(&x, &pw) {
+                quartics.push(g.coeffs);
+                p3p_cases += 1;
+            }
+        }
+        let mut compared = 0;
+        for c in quartics {
+            let mut fast = quartic_real_roots(c);
+            let mut reference = quartic_real_roots_companion(c);
+            fast.sort_by(f64::total_cmp);
+            reference.sort_by(f64::total_cmp);
+            // Roots within 1e-6 of a double root may be classed as a complex pair by one
+            // method and as two real roots by the other; compare the well-separated ones.
+            let separated = |v: &[f64]| {
+                v.windows(2)
+                    .all(|w| (w[1] - w[0]).abs() > 1e-4 * (1.0 + w[0].abs()))
+            };
+            if !separated(&reference) || !separated(&fast) {
+                continue;
+            }
+            assert_eq!(
+                fast.len(),
+                reference.len(),
+                "seed {seed}: {c:?}: Ferrari {fast:?}, companion {reference:?}"
+            );
+            for (a, b) in fast.iter().zip(&reference) {
+                assert!(
+                    (a - b).abs() <= 1e-7 * (1.0 + b.abs()),
+                    "seed {seed}: {c:?}: Ferrari {fast:?}, companion {reference:?}"
+                );
+            }
+            compared += 1;
+        }
+        assert!(compared > 4500, "only {compared} quartics compared");
+    }
 
     #[test]
     fn exact_recovery() {

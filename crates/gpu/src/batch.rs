@@ -226,4 +226,58 @@ impl<'a> Batch<'a> {
     pub fn submit(self) -> wgpu::SubmissionIndex {
         self.ctx.queue.submit([self.encoder.finish()])
     }
+
+    /// Submits everything recorded together with copies of `buffers` (buffer, bytes) into one
+    /// staging buffer, waits, and returns each buffer's first `bytes` bytes: one round trip for
+    /// all of a pass's outputs instead of one per output ([`GpuBuffer::read`]).
+    pub fn submit_and_read(
+        mut self,
+        buffers: &[(&wgpu::Buffer, u64)],
+    ) -> Result<Vec<Vec<u8>>, GpuError> {
+        let mut offsets = Vec::with_capacity(buffers.len());
+        let mut total = 0u64;
+        for &(_, bytes) in buffers {
+            offsets.push(total);
+            total += bytes.next_multiple_of(wgpu::COPY_BUFFER_ALIGNMENT);
+        }
+        if total == 0 {
+            self.submit();
+            return Ok(vec![Vec::new(); buffers.len()]);
+        }
+        let staging = self.ctx.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("dpod readback"),
+            size: total,
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        for (&(buf, bytes), &off) in buffers.iter().zip(&offsets) {
+            let size = bytes.next_multiple_of(wgpu::COPY_BUFFER_ALIGNMENT);
+            if size > 0 {
+                self.encoder
+                    .copy_buffer_to_buffer(buf, 0, &staging, off, size);
+            }
+        }
+        let ctx = self.ctx;
+        self.submit();
+        let slice = staging.slice(..);
+        let (tx, rx) = std::sync::mpsc::channel();
+        slice.map_async(wgpu::MapMode::Read, move |r| {
+            let _ = tx.send(r);
+        });
+        ctx.wait_idle()?;
+        rx.recv()
+            .map_err(|e| GpuError::Device(e.to_string()))?
+            .map_err(|e| GpuError::Device(format!("mapping the readback: {e}")))?;
+        let data = slice
+            .get_mapped_range()
+            .map_err(|e| GpuError::Device(format!("mapping the readback: {e}")))?;
+        let out = buffers
+            .iter()
+            .zip(&offsets)
+            .map(|(&(_, bytes), &off)| data[off as usize..(off + bytes) as usize].to_vec())
+            .collect();
+        drop(data);
+        staging.unmap();
+        Ok(out)
+    }
 }

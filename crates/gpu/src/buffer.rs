@@ -116,40 +116,18 @@ impl<T: Pod> GpuBuffer<T> {
 
     /// Copies the buffer back to the CPU, waiting for all work submitted before.
     pub fn read(&self, ctx: &GpuContext) -> Result<Vec<T>, GpuError> {
-        let bytes = (self.len * std::mem::size_of::<T>()) as u64;
+        let bytes = self.size_bytes();
         if bytes == 0 {
             return Ok(Vec::new());
         }
-        let size = bytes.next_multiple_of(4);
-        let staging = ctx.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("dpod readback"),
-            size,
-            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
-        let mut encoder = ctx
-            .device
-            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
-                label: Some("dpod readback"),
-            });
-        encoder.copy_buffer_to_buffer(&self.buffer, 0, &staging, 0, size);
-        ctx.queue.submit([encoder.finish()]);
-        let slice = staging.slice(..);
-        let (tx, rx) = std::sync::mpsc::channel();
-        slice.map_async(wgpu::MapMode::Read, move |r| {
-            let _ = tx.send(r);
-        });
-        ctx.wait_idle()?;
-        rx.recv()
-            .map_err(|e| GpuError::Device(e.to_string()))?
-            .map_err(|e| GpuError::Device(format!("mapping {:?}: {e}", self.label)))?;
-        let data = slice
-            .get_mapped_range()
-            .map_err(|e| GpuError::Device(format!("mapping {:?}: {e}", self.label)))?;
-        let out = bytemuck::pod_collect_to_vec(&data[..bytes as usize]);
-        drop(data);
-        staging.unmap();
-        Ok(out)
+        let data = ctx
+            .batch("dpod readback")
+            .submit_and_read(&[(&self.buffer, bytes)])
+            .map_err(|e| match e {
+                GpuError::Device(m) => GpuError::Device(format!("{:?}: {m}", self.label)),
+                e => e,
+            })?;
+        Ok(bytemuck::pod_collect_to_vec(&data[0]))
     }
 
     /// The buffer's elements (padded to 16 bytes) as a binding resource.

@@ -289,17 +289,26 @@ impl Recorder {
             params.v[5] as usize,
             params.v[6] as usize,
         );
-        let tiles = x.n * oh * ow.div_ceil(DW_TILE);
-        let g = self.ctx.grid_1d(tiles as u64, 64);
         let shader = if stride == 1 {
             "nn/conv_dw3_s1_tex.wgsl"
         } else {
             "nn/conv_dw3_s2_tex.wgsl"
         };
-        let grid = [g[0], g[1], u(c / 4)];
-        self.dispatch_conv_texture(
-            b, shader, "main", x, wtex, bias, residual, out, params, grid,
-        )
+        let (entry, grid) = self.dw3_grid(x.n * oh * ow.div_ceil(DW_TILE), c);
+        self.dispatch_conv_texture(b, shader, entry, x, wtex, bias, residual, out, params, grid)
+    }
+
+    /// Entry point and grid of the 3x3 depthwise kernels for `tiles` output tiles of `c`
+    /// channels: a workgroup row per channel quad (`main`), or, with fewer than 64 tiles,
+    /// (tile, quad) pairs numbered across the workgroups (`main_flat`), so that the deep layers
+    /// of small crops do not leave most invocations idle.
+    fn dw3_grid(&self, tiles: usize, c: usize) -> (&'static str, [u32; 3]) {
+        if tiles < 64 {
+            ("main_flat", self.ctx.grid_1d((tiles * (c / 4)) as u64, 64))
+        } else {
+            let g = self.ctx.grid_1d(tiles as u64, 64);
+            ("main", [g[0], g[1], u(c / 4)])
+        }
     }
 
     /// Multiply-adds × 2 of every convolution recorded so far (forward passes, dL/dx and
@@ -624,14 +633,13 @@ impl Recorder {
                         sp.stride[0],
                     )?;
                 } else if dw3 {
-                    let tiles = x.n * oh * ow.div_ceil(DW_TILE);
-                    let g = self.ctx.grid_1d(tiles as u64, 64);
                     let shader = if sp.stride[0] == 1 {
                         "nn/conv_dw3_s1.wgsl"
                     } else {
                         "nn/conv_dw3_s2.wgsl"
                     };
-                    b.dispatch(shader, "main", &bindings, [g[0], g[1], u(layer.cout / 4)])?;
+                    let (entry, grid) = self.dw3_grid(x.n * oh * ow.div_ceil(DW_TILE), layer.cout);
+                    b.dispatch(shader, entry, &bindings, grid)?;
                 } else {
                     let pix = self.ctx.grid_1d(m as u64, 64);
                     b.dispatch(

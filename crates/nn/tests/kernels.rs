@@ -368,6 +368,43 @@ fn depthwise_conv_matches_cpu() {
             false,
             d,
         ),
+        // Stride 2 with 2 × 17 × 4 = 136 tiles: `main` (the cases above with fewer than 64
+        // tiles run `main_flat`).
+        case(
+            2,
+            [33, 29],
+            16,
+            16,
+            [3, 3],
+            ConvSpec::new(2, 1, 1, 16),
+            Relu6,
+            true,
+            d,
+        ),
+        // The deep layers of a 64-px crop: 2 × 2 and 3 × 5 pixels, many channels (one tile or
+        // a few, `main_flat` with a ragged last workgroup).
+        case(
+            1,
+            [2, 2],
+            52,
+            52,
+            [3, 3],
+            ConvSpec::new(1, 1, 1, 52),
+            Relu6,
+            false,
+            d,
+        ),
+        case(
+            3,
+            [3, 5],
+            36,
+            36,
+            [3, 3],
+            ConvSpec::new(1, 1, 1, 36),
+            None,
+            true,
+            d,
+        ),
     ] {
         // The storage kernels and, for 3x3, the texture variants.
         run_conv(&ctx, &mut r, &c);
@@ -633,6 +670,8 @@ fn fused_bin_head_matches_cpu() {
         (2usize, 7usize, 9usize, 8usize, 37usize),
         (1, 5, 5, 16, 256),
         (3, 3, 1, 4, 16),
+        // The shipped heads: 16 features, 32 bins (no padding: the argmax can be the last bin).
+        (2, 9, 11, 16, 32),
     ] {
         let x = rand_vec(&mut r, n * h * w * f);
         let wt: Vec<f32> = rand_vec(&mut r, bins * f).iter().map(|v| v * 3.0).collect();

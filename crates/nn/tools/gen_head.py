@@ -19,7 +19,8 @@ def gen():
 // wt: [F][B_pad] (B padded to 16 with zero weights), bias [B_pad] (padding = -1e30, so padded
 // bins never win and add nothing to the sum). One invocation handles {P} consecutive pixels,
 // {4 * Q} logits at a time (each weight load feeds {P} pixels), with an online (running max)
-// softmax per pixel.
+// softmax per pixel; the argmax's neighbours' logits are kept as the bins go by (no second
+// pass over the features).
 // P16: a = (m, f, b, b_pad), b = (x_cstride, x_coff, 0, 0).
 #include "nn/common.wgsl"
 @group(0) @binding(0) var<storage, read> x: array<vec4<f32>>;
@@ -29,29 +30,17 @@ def gen():
 @group(0) @binding(4) var<storage, read_write> prob: array<f32>;
 @group(0) @binding(5) var<uniform> p: P16;
 
-// The logit of bin b at the pixel whose features start at vec4 index xb.
-fn logit(xb: u32, b: u32) -> f32 {{
-    let cq = p.a.w / 4u;
-    var l = bias[b / 4u][b % 4u];
-    for (var c = 0u; c < p.a.y / 4u; c++) {{
-        let xv = x[xb + c];
-        let wi = 4u * c * cq + b / 4u;
-        l += xv.x * wt[wi][b % 4u] + xv.y * wt[wi + cq][b % 4u] + xv.z * wt[wi + 2u * cq][b % 4u]
-            + xv.w * wt[wi + 3u * cq][b % 4u];
-    }}
-    return l;
-}}
-
-// Probabilities of the neighbours of bin am and the output writes for one pixel.
-fn finish(m: u32, xb: u32, mx: f32, sum: f32, am: u32) {{
+// The outputs of one pixel: lo_l and hi_l are the logits of bins am - 1 and am + 1 (kept
+// during the pass; ignored where the neighbour does not exist).
+fn finish(m: u32, mx: f32, sum: f32, am: u32, lo_l: f32, hi_l: f32) {{
     let inv = 1.0 / sum;
     var lo = 0.0;
     if (am > 0u) {{
-        lo = exp(logit(xb, am - 1u) - mx) * inv;
+        lo = exp(lo_l - mx) * inv;
     }}
     var hi = 0.0;
     if (am + 1u < p.a.z) {{
-        hi = exp(logit(xb, am + 1u) - mx) * inv;
+        hi = exp(hi_l - mx) * inv;
     }}
     idx[m] = am;
     prob[3u * m] = lo;
@@ -72,6 +61,12 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
         e(f"    var mx{i} = -3.4028235e38;")
         e(f"    var sum{i} = 0.0;")
         e(f"    var am{i} = 0u;")
+        # The previous bin's logit, the logits of the argmax's neighbours, and whether the
+        # last bin was a new argmax (so this one is its upper neighbour).
+        e(f"    var lp{i} = 0.0;")
+        e(f"    var lo{i} = 0.0;")
+        e(f"    var hi{i} = 0.0;")
+        e(f"    var pend{i} = false;")
     e(f"    for (var q0 = 0u; q0 < cq; q0 += {Q}u) {{")
     for q in range(Q):
         e(f"        let b{q} = bias[q0 + {q}u];")
@@ -96,11 +91,12 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
             for k, comp in enumerate(COMP):
                 e(f"        {{ let l = a{i}_{q}.{comp}; let gt = l > mx{i}; let ex = exp(-abs(l - mx{i}));")
                 e(f"          sum{i} = select(sum{i} + ex, sum{i} * ex + 1.0, gt);")
-                e(f"          am{i} = select(am{i}, (q0 + {q}u) * 4u + {k}u, gt); mx{i} = select(mx{i}, l, gt); }}")
+                e(f"          am{i} = select(am{i}, (q0 + {q}u) * 4u + {k}u, gt); mx{i} = select(mx{i}, l, gt);")
+                e(f"          hi{i} = select(hi{i}, l, pend{i}); pend{i} = gt; lo{i} = select(lo{i}, lp{i}, gt); lp{i} = l; }}")
     e("    }")
     for i in range(P):
         e(f"    if (g + {i}u < p.a.x) {{")
-        e(f"        finish(g + {i}u, xb{i}, mx{i}, sum{i}, am{i});")
+        e(f"        finish(g + {i}u, mx{i}, sum{i}, am{i}, lo{i}, hi{i});")
         e("    }")
     e("}")
     return "\n".join(o) + "\n"
