@@ -46,15 +46,24 @@ impl Unit {
         residual: Option<Var>,
     ) -> Result<Var, NetError> {
         let mut y = t.conv(rec, b, p, self.conv, x)?;
+        // Without a residual the activation runs in the norm's pass.
+        let fused = if residual.is_none() {
+            act
+        } else {
+            Activation::None
+        };
         y = match self.norm {
             NormRef::None => y,
-            NormRef::Batch(id) => t.batch_norm(rec, b, p, id, y)?,
-            NormRef::Instance(id) => t.instance_norm(rec, b, p, id, y)?,
+            NormRef::Batch(id) => t.batch_norm_act(rec, b, p, id, y, fused)?,
+            NormRef::Instance(id) => t.instance_norm_act(rec, b, p, id, y, fused)?,
         };
         if let Some(r) = residual {
             y = t.add(rec, b, y, r)?;
         }
-        Ok(t.act(rec, b, y, act)?)
+        if matches!(self.norm, NormRef::None) || residual.is_some() {
+            y = t.act(rec, b, y, act)?;
+        }
+        Ok(y)
     }
 }
 

@@ -107,10 +107,7 @@ impl TrainableDetector {
         let rec = &mut self.rec;
         let y = t.conv(rec, b, &self.params, u.conv, x)?;
         Ok(match u.bn {
-            Some(bn) => {
-                let y = t.batch_norm(rec, b, &self.params, bn, y)?;
-                t.act(rec, b, y, Activation::Relu)?
-            }
+            Some(bn) => t.batch_norm_act(rec, b, &self.params, bn, y, Activation::Relu)?,
             None => y,
         })
     }

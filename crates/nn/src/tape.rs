@@ -275,15 +275,18 @@ enum Op {
         x: Var,
         id: ConvId,
     },
+    /// `act(bn(x))` (`act` None: the norm alone).
     BatchNorm {
         x: Var,
         id: BatchNormId,
         stats: NormStats,
+        act: Activation,
     },
     InstanceNorm {
         x: Var,
         id: InstanceNormId,
         stats: NormStats,
+        act: Activation,
     },
     Act {
         x: Var,
@@ -361,10 +364,24 @@ impl Tape {
         id: BatchNormId,
         x: Var,
     ) -> Result<Var> {
+        self.batch_norm_act(rec, b, params, id, x, Activation::None)
+    }
+
+    /// `act(batch_norm(x))` in one pass over the tensor (the same values as
+    /// [`Tape::batch_norm`] then [`Tape::act`], one tensor and one kernel less).
+    pub fn batch_norm_act(
+        &mut self,
+        rec: &mut Recorder,
+        b: &mut Batch<'_>,
+        params: &Params,
+        id: BatchNormId,
+        x: Var,
+        act: Activation,
+    ) -> Result<Var> {
         let n = &params.batch_norms[id.0];
-        let (y, stats) = rec.batch_norm_train(b, self.get(x), &n.bn)?;
+        let (y, stats) = rec.batch_norm_act_train(b, self.get(x), &n.bn, act)?;
         let needs = self.needs[x.0] || !n.frozen;
-        Ok(self.push(y, Op::BatchNorm { x, id, stats }, needs))
+        Ok(self.push(y, Op::BatchNorm { x, id, stats, act }, needs))
     }
 
     pub fn instance_norm(
@@ -375,10 +392,23 @@ impl Tape {
         id: InstanceNormId,
         x: Var,
     ) -> Result<Var> {
+        self.instance_norm_act(rec, b, params, id, x, Activation::None)
+    }
+
+    /// `act(instance_norm(x))` in one pass (as [`Tape::batch_norm_act`]).
+    pub fn instance_norm_act(
+        &mut self,
+        rec: &mut Recorder,
+        b: &mut Batch<'_>,
+        params: &Params,
+        id: InstanceNormId,
+        x: Var,
+        act: Activation,
+    ) -> Result<Var> {
         let n = &params.instance_norms[id.0];
-        let (y, stats) = rec.instance_norm_train(b, self.get(x), &n.norm)?;
+        let (y, stats) = rec.instance_norm_act_train(b, self.get(x), &n.norm, act)?;
         let needs = self.needs[x.0] || !n.frozen;
-        Ok(self.push(y, Op::InstanceNorm { x, id, stats }, needs))
+        Ok(self.push(y, Op::InstanceNorm { x, id, stats, act }, needs))
     }
 
     /// `act(x)`; `Activation::None` returns `x` itself.
@@ -487,8 +517,14 @@ impl Tape {
                         accumulate(rec, b, &mut grads, *x, dx)?;
                     }
                 }
-                Op::BatchNorm { x, id, stats } => {
+                Op::BatchNorm { x, id, stats, act } => {
                     let n = &params.batch_norms[id.0];
+                    // Through the activation first, from its output (this op's value).
+                    let g = if *act == Activation::None {
+                        g
+                    } else {
+                        rec.activation_backward(b, &self.vals[i], &g, *act)?
+                    };
                     // The input gradient needs the same reductions as the parameter ones, so
                     // a frozen norm still computes them (into its unused gradient buffers).
                     let dx = rec.batch_norm_backward(
@@ -504,8 +540,13 @@ impl Tape {
                         accumulate(rec, b, &mut grads, *x, dx)?;
                     }
                 }
-                Op::InstanceNorm { x, id, stats } => {
+                Op::InstanceNorm { x, id, stats, act } => {
                     let n = &params.instance_norms[id.0];
+                    let g = if *act == Activation::None {
+                        g
+                    } else {
+                        rec.activation_backward(b, &self.vals[i], &g, *act)?
+                    };
                     let dx = rec.instance_norm_backward(
                         b,
                         self.get(*x),

@@ -281,6 +281,59 @@ fn batch_norm_train_and_backward_match_reference() {
     run_batch_norm(&ctx, &mut r, [2, 5, 3, 12], 10.0);
 }
 
+/// The norms with the activation in their pass (`*_act_train`, as training runs conv units)
+/// give the same values as the norm followed by the activation kernel, bit for bit, and the
+/// f64 reference's `act(y)`: both activations, the four-channel kernel (C % 4 == 0) and the
+/// per-element one, outputs poisoned first.
+#[test]
+fn norms_with_activation_equal_norm_then_activation() {
+    let ctx = ctx();
+    let mut r = rng();
+    for shape in [[3usize, 9, 7, 8], [2, 5, 3, 6], [1, 2, 2, 36]] {
+        let c = shape[3];
+        let len: usize = shape.iter().product();
+        let x: Vec<f32> = (0..len).map(|_| r.random_range(-3.0f32..3.0)).collect();
+        let gamma = rand_range(&mut r, c, 0.5, 3.0);
+        let beta = rand_vec(&mut r, c);
+        let ones = vec![1.0f32; c];
+        let zeros = vec![0.0f32; c];
+        let bn = BatchNorm::new(&ctx, &gamma, &beta, &zeros, &ones, 1e-5, 0.1).unwrap();
+        let inorm = InstanceNorm::new(&ctx, c, Some(&gamma), Some(&beta), 1e-5).unwrap();
+        let xd = f64s(&x);
+        let want_bn = gr::batch_norm_train(&xd, shape, &f64s(&gamma), &f64s(&beta), 1e-5).y;
+        for act in [Activation::Relu, Activation::Relu6] {
+            let a = |v: f64| match act {
+                Activation::Relu => v.max(0.0),
+                Activation::Relu6 => v.clamp(0.0, 6.0),
+                Activation::None => v,
+            };
+            let mut rec = recorder(&ctx);
+            rec.set_poison(Some(f32::NAN));
+            let xt = Tensor::from_nhwc(&ctx, "x", &x, shape).unwrap();
+            let mut b = ctx.batch("norm + act test");
+            let (fused_bn, _) = rec.batch_norm_act_train(&mut b, &xt, &bn, act).unwrap();
+            let (plain_bn, _) = rec.batch_norm_train(&mut b, &xt, &bn).unwrap();
+            let then_bn = rec.activation(&mut b, &plain_bn, act).unwrap();
+            let (fused_in, _) = rec
+                .instance_norm_act_train(&mut b, &xt, &inorm, act)
+                .unwrap();
+            let (plain_in, _) = rec.instance_norm_train(&mut b, &xt, &inorm).unwrap();
+            let then_in = rec.activation(&mut b, &plain_in, act).unwrap();
+            b.submit();
+            let what = format!("{shape:?} {act:?}");
+            let fb = fused_bn.read_nhwc(&ctx).unwrap();
+            assert_eq!(fb, then_bn.read_nhwc(&ctx).unwrap(), "{what}: batch norm");
+            assert_eq!(
+                fused_in.read_nhwc(&ctx).unwrap(),
+                then_in.read_nhwc(&ctx).unwrap(),
+                "{what}: instance norm"
+            );
+            let want: Vec<f64> = want_bn.iter().map(|&v| a(v)).collect();
+            assert_close(&fb, &want, 1e-4, &format!("{what}: batch norm vs f64"));
+        }
+    }
+}
+
 fn run_instance_norm(ctx: &Arc<GpuContext>, r: &mut ChaCha8Rng, shape: [usize; 4], offset: f32) {
     let [n, h, w, c] = shape;
     let len: usize = shape.iter().product();

@@ -1,8 +1,8 @@
-// Training norms' y = (x - mean) * rstd * gamma[c] + beta[c] (as instnorm_apply.wgsl with no
-// activation, the same arithmetic) four channels at a time, for C % 4 == 0: x viewed as
+// Training norms' y = act((x - mean) * rstd * gamma[c] + beta[c]) (as instnorm_apply.wgsl, the
+// same arithmetic) four channels at a time, for C % 4 == 0: x viewed as
 // [G, P, C] with the statistics of norm_stats_final.wgsl (stats[2 s] = mean, stats[2 s + 1] =
 // rstd, s = g * C + c). One channel quad of one pixel per invocation (grid_1d).
-// P16: a = (g, p, c, 0), b = (quads, 0, 0, 0).
+// P16: a = (g, p, c, act), b = (quads, 0, 0, 0).
 #include "nn/common.wgsl"
 @group(0) @binding(0) var<storage, read> x: array<vec4<f32>>;
 @group(0) @binding(1) var<storage, read> stats: array<vec4<f32>>;
@@ -30,5 +30,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     let b = stats[s2 + 1u];
     let mean = vec4<f32>(a.x, a.z, b.x, b.z);
     let rstd = vec4<f32>(a.y, a.w, b.y, b.w);
-    y[i] = (x[i] - mean) * rstd * gamma[q] + beta[q];
+    let v = (x[i] - mean) * rstd * gamma[q] + beta[q];
+    let act = p.a.w;
+    y[i] = vec4<f32>(activate(v.x, act), activate(v.y, act), activate(v.z, act), activate(v.w, act));
 }

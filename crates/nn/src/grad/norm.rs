@@ -12,7 +12,7 @@ use dpod_gpu::{Batch, GpuBuffer, GpuContext};
 
 use crate::error::shape_err;
 use crate::recorder::{p16, u};
-use crate::{InstanceNorm, Recorder, Result, Tensor};
+use crate::{Activation, InstanceNorm, Recorder, Result, Tensor};
 
 /// Pixels per first-stage invocation of the norm reductions.
 const CHUNK: usize = 256;
@@ -176,7 +176,7 @@ impl Recorder {
         })
     }
 
-    /// `(x - mean) * rstd * gamma + beta` with saved stats.
+    /// `act((x - mean) * rstd * gamma + beta)` with saved stats.
     fn norm_apply(
         &mut self,
         b: &mut Batch<'_>,
@@ -184,6 +184,7 @@ impl Recorder {
         stats: &NormStats,
         gamma: &GpuBuffer<f32>,
         beta: &GpuBuffer<f32>,
+        act: Activation,
     ) -> Result<Tensor> {
         let out = self.tensor(x.shape())?;
         let bufs = [
@@ -196,11 +197,24 @@ impl Recorder {
         if x.c.is_multiple_of(4) {
             // Four channels per invocation, the same arithmetic.
             let quads = x.len() / 4;
-            let pa = p16(&[u(stats.groups), u(stats.pixels), u(x.c), 0, u(quads)]);
+            let pa = p16(&[
+                u(stats.groups),
+                u(stats.pixels),
+                u(x.c),
+                act.code(),
+                u(quads),
+            ]);
             self.dispatch_1d(b, "nn/grad/norm_apply_v4.wgsl", &bufs, &pa, quads)?;
         } else {
             // instnorm_apply with "images" of P pixels x 1: stats index g * C + c.
-            let pa = p16(&[u(stats.groups), u(stats.pixels), 1, u(x.c), 0, u(x.len())]);
+            let pa = p16(&[
+                u(stats.groups),
+                u(stats.pixels),
+                1,
+                u(x.c),
+                act.code(),
+                u(x.len()),
+            ]);
             self.dispatch_1d(b, "nn/instnorm_apply.wgsl", &bufs, &pa, x.len())?;
         }
         Ok(out)
@@ -297,6 +311,19 @@ impl Recorder {
         x: &Tensor,
         bn: &BatchNorm,
     ) -> Result<(Tensor, NormStats)> {
+        self.batch_norm_act_train(b, x, bn, Activation::None)
+    }
+
+    /// [`Recorder::batch_norm_train`] followed by `act` in the same pass (the output is
+    /// `act(bn(x))`; its backward is [`Recorder::activation_backward`] from that output, then
+    /// [`Recorder::batch_norm_backward`]).
+    pub fn batch_norm_act_train(
+        &mut self,
+        b: &mut Batch<'_>,
+        x: &Tensor,
+        bn: &BatchNorm,
+        act: Activation,
+    ) -> Result<(Tensor, NormStats)> {
         if x.c != bn.c {
             return Err(shape_err(format!(
                 "batch norm of {} channels on {:?}",
@@ -324,7 +351,7 @@ impl Recorder {
             &pr,
             bn.c,
         )?;
-        let out = self.norm_apply(b, x, &stats, &bn.gamma, &bn.beta)?;
+        let out = self.norm_apply(b, x, &stats, &bn.gamma, &bn.beta, act)?;
         Ok((out, stats))
     }
 
@@ -367,6 +394,18 @@ impl Recorder {
         x: &Tensor,
         norm: &InstanceNorm,
     ) -> Result<(Tensor, NormStats)> {
+        self.instance_norm_act_train(b, x, norm, Activation::None)
+    }
+
+    /// [`Recorder::instance_norm_train`] followed by `act` in the same pass (as
+    /// [`Recorder::batch_norm_act_train`]).
+    pub fn instance_norm_act_train(
+        &mut self,
+        b: &mut Batch<'_>,
+        x: &Tensor,
+        norm: &InstanceNorm,
+        act: Activation,
+    ) -> Result<(Tensor, NormStats)> {
         if x.c != norm.c || x.h * x.w == 0 {
             return Err(shape_err(format!(
                 "instance norm of {} channels on {:?}",
@@ -375,7 +414,7 @@ impl Recorder {
             )));
         }
         let stats = self.norm_stats(b, x, x.n, x.h * x.w, norm.eps)?;
-        let out = self.norm_apply(b, x, &stats, &norm.gamma, &norm.beta)?;
+        let out = self.norm_apply(b, x, &stats, &norm.gamma, &norm.beta, act)?;
         Ok((out, stats))
     }
 
