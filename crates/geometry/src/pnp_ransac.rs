@@ -109,6 +109,105 @@ impl PnpEstimator {
     }
 }
 
+/// Lanes of the MSAC sum in [`PnpEstimator::score_bounded`]: fixed, so that every build sums
+/// in the same order.
+const L: usize = 8;
+
+/// The correspondence columns of a score, a multiple of [`L`] long.
+struct Columns<'a> {
+    x: &'a [f64],
+    y: &'a [f64],
+    z: &'a [f64],
+    u: &'a [f64],
+    v: &'a [f64],
+}
+
+/// `lane_sums_portable` compiled for a CPU feature (the body is inlined into the function).
+macro_rules! wide_build {
+    ($name:ident, $feature:literal) => {
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = $feature)]
+        fn $name(
+            &self,
+            proj: [[f64; 4]; 3],
+            th2: f64,
+            bound: f64,
+            cost: &mut [f64; L],
+            cnt: &mut [f64; L],
+        ) -> bool {
+            self.lane_sums_portable(proj, th2, bound, cost, cnt)
+        }
+    };
+}
+
+impl Columns<'_> {
+    /// Adds each lane's truncated squared reprojection errors and inlier counts to `cost` and
+    /// `cnt`; false as soon as a partial cost exceeds `bound`. The same arithmetic in the same
+    /// order on every CPU (Rust never contracts `a * b + c` into an FMA), compiled for the widest
+    /// vectors the CPU has: the baseline x86-64 build has 2-lane SSE2 only.
+    fn lane_sums(
+        &self,
+        proj: [[f64; 4]; 3],
+        th2: f64,
+        bound: f64,
+        cost: &mut [f64; L],
+        cnt: &mut [f64; L],
+    ) -> bool {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU has the features the function is compiled for.
+                return unsafe { self.lane_sums_avx512(proj, th2, bound, cost, cnt) };
+            }
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: as above.
+                return unsafe { self.lane_sums_avx2(proj, th2, bound, cost, cnt) };
+            }
+        }
+        self.lane_sums_portable(proj, th2, bound, cost, cnt)
+    }
+
+    wide_build!(lane_sums_avx512, "avx512f");
+    wide_build!(lane_sums_avx2, "avx2");
+
+    #[inline(always)]
+    fn lane_sums_portable(
+        &self,
+        [a, b, c]: [[f64; 4]; 3],
+        th2: f64,
+        bound: f64,
+        cost: &mut [f64; L],
+        cnt: &mut [f64; L],
+    ) -> bool {
+        for (j, ((((x, y), z), u), v)) in self
+            .x
+            .chunks_exact(L)
+            .zip(self.y.chunks_exact(L))
+            .zip(self.z.chunks_exact(L))
+            .zip(self.u.chunks_exact(L))
+            .zip(self.v.chunks_exact(L))
+            .enumerate()
+        {
+            // Every 256 points: the terms are >= 0, so a partial cost above the bound is
+            // already a final cost above it (the sum below adds to the same lanes).
+            if j % 32 == 31 && cost.iter().sum::<f64>() > bound {
+                return false;
+            }
+            for k in 0..L {
+                let w = c[0] * x[k] + c[1] * y[k] + c[2] * z[k] + c[3];
+                let iw = 1.0 / w;
+                let du = (a[0] * x[k] + a[1] * y[k] + a[2] * z[k] + a[3]) * iw - u[k];
+                let dv = (b[0] * x[k] + b[1] * y[k] + b[2] * z[k] + b[3]) * iw - v[k];
+                let e = du * du + dv * dv;
+                let inl = w > 0.0 && e < th2;
+                cost[k] += if inl { e } else { th2 };
+                cnt[k] += if inl { 1.0 } else { 0.0 };
+            }
+        }
+        true
+    }
+}
+
 impl Estimator for PnpEstimator {
     type Model = Pose;
     fn sample_size(&self) -> usize {
@@ -134,7 +233,6 @@ impl Estimator for PnpEstimator {
         let [a, b, c] = self.projection(p);
         // Branch-free body over fixed-width lanes with per-lane accumulators, so that the
         // compiler vectorises it (a single scalar accumulator would serialise the sum).
-        const L: usize = 8;
         let mut cost = [0.0f64; L];
         let mut cnt = [0.0f64; L];
         let n = self.x.len();
@@ -149,36 +247,15 @@ impl Estimator for PnpEstimator {
             let inl = w > 0.0 && e < th2;
             (if inl { e } else { th2 }, if inl { 1.0 } else { 0.0 })
         };
-        let (xs, ys, zs, us, vs) = (
-            &self.x[..full],
-            &self.y[..full],
-            &self.z[..full],
-            &self.u[..full],
-            &self.v[..full],
-        );
-        for (j, ((((x, y), z), u), v)) in xs
-            .chunks_exact(L)
-            .zip(ys.chunks_exact(L))
-            .zip(zs.chunks_exact(L))
-            .zip(us.chunks_exact(L))
-            .zip(vs.chunks_exact(L))
-            .enumerate()
-        {
-            // Every 256 points: the terms are >= 0, so a partial cost above the bound is
-            // already a final cost above it (the sum below adds to the same lanes).
-            if j % 32 == 31 && cost.iter().sum::<f64>() > bound {
-                return None;
-            }
-            for k in 0..L {
-                let w = c[0] * x[k] + c[1] * y[k] + c[2] * z[k] + c[3];
-                let iw = 1.0 / w;
-                let du = (a[0] * x[k] + a[1] * y[k] + a[2] * z[k] + a[3]) * iw - u[k];
-                let dv = (b[0] * x[k] + b[1] * y[k] + b[2] * z[k] + b[3]) * iw - v[k];
-                let e = du * du + dv * dv;
-                let inl = w > 0.0 && e < th2;
-                cost[k] += if inl { e } else { th2 };
-                cnt[k] += if inl { 1.0 } else { 0.0 };
-            }
+        let cols = Columns {
+            x: &self.x[..full],
+            y: &self.y[..full],
+            z: &self.z[..full],
+            u: &self.u[..full],
+            v: &self.v[..full],
+        };
+        if !cols.lane_sums([a, b, c], th2, bound, &mut cost, &mut cnt) {
+            return None;
         }
         let mut total = cost.iter().sum::<f64>();
         let mut inl = cnt.iter().sum::<f64>();
@@ -370,6 +447,46 @@ mod tests {
         let norm = p2.iter().map(|p| cam.normalize(*p)).collect();
         let est = estimator(&cam, &p2, &p3, norm, &opts, 4);
         (cam, est, truth)
+    }
+
+    #[test]
+    fn wide_lane_sums_equal_the_baseline_build_bit_for_bit() {
+        // `lane_sums` runs the AVX-512 / AVX2 build where the CPU has it; called from here,
+        // `lane_sums_portable` is the baseline (SSE2) build of the same code.
+        let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        for chunks in [1usize, 7, 32, 33, 125] {
+            let n = chunks * L;
+            let mut col =
+                |lo: f64, hi: f64| -> Vec<f64> { (0..n).map(|_| r.random_range(lo..hi)).collect() };
+            let (x, y, z) = (col(-60.0, 60.0), col(-60.0, 60.0), col(-60.0, 60.0));
+            let (u, v) = (col(0.0, 640.0), col(0.0, 480.0));
+            let cols = Columns {
+                x: &x,
+                y: &y,
+                z: &z,
+                u: &u,
+                v: &v,
+            };
+            let proj: [[f64; 4]; 3] = std::array::from_fn(|i| {
+                std::array::from_fn(|j| {
+                    if i == 2 && j == 3 {
+                        r.random_range(-30.0..700.0)
+                    } else {
+                        r.random_range(-600.0..600.0)
+                    }
+                })
+            });
+            for (th2, bound) in [(64.0, f64::INFINITY), (400.0, 1e4), (1e9, 1e6)] {
+                let (mut c1, mut k1) = ([0.0; L], [0.0; L]);
+                let (mut c2, mut k2) = ([0.0; L], [0.0; L]);
+                let a = cols.lane_sums(proj, th2, bound, &mut c1, &mut k1);
+                let b = cols.lane_sums_portable(proj, th2, bound, &mut c2, &mut k2);
+                assert_eq!(a, b, "{n} points, th2 {th2}: early exit differs");
+                let bits = |s: &[f64; L]| s.map(f64::to_bits);
+                assert_eq!(bits(&c1), bits(&c2), "{n} points, th2 {th2}: costs differ");
+                assert_eq!(bits(&k1), bits(&k2), "{n} points, th2 {th2}: counts differ");
+            }
+        }
     }
 
     #[test]
