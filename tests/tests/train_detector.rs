@@ -42,6 +42,7 @@ fn tiny(steps: u64) -> DetectTrainConfig {
             supersample: 1,
             ..Default::default()
         },
+        init_weights: None,
     }
 }
 
@@ -137,6 +138,51 @@ fn killed_and_resumed_detector_run_ends_bit_identical() {
     assert!(e.to_string().contains("different config"), "{e}");
     let _ = std::fs::remove_dir_all(&whole);
     let _ = std::fs::remove_dir_all(&broken);
+}
+
+#[test]
+fn a_run_from_init_weights_starts_from_that_detector() {
+    let mut cfg = tiny(3);
+    cfg.validation_samples = 4;
+    cfg.anchor_images = 16;
+    let first = out_dir("stage1");
+    train_detector(gpu(), &cfg, &opts(&first, false, None)).unwrap();
+    let init = first.join("detector.safetensors");
+    let a = dpod_detect::DetectorWeights::load(&init).unwrap();
+    // One step at a vanishing learning rate: the weights are the file's (anchors included).
+    let mut next = tiny(1);
+    next.validation_samples = 4;
+    next.seed = 77;
+    next.lr = 1e-30;
+    next.init_weights = Some(init.clone());
+    let second = out_dir("stage2");
+    train_detector(gpu(), &next, &opts(&second, false, None)).unwrap();
+    let b = dpod_detect::DetectorWeights::load(&second.join("detector.safetensors")).unwrap();
+    assert_eq!(a.config, b.config, "objects, network and anchors kept");
+    for (name, (_, t)) in &a.tensors {
+        let u = &b.tensors[name].1;
+        let worst = t
+            .iter()
+            .zip(u)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0f32, f32::max);
+        assert!(
+            worst <= 1e-6,
+            "{name} moved by {worst} in a step of lr 1e-30"
+        );
+    }
+    // A detector of another network is refused, naming the file.
+    let mut wrong = next.clone();
+    wrong.network.widths = [8, 16, 32, 32, 32];
+    let e = train_detector(gpu(), &wrong, &opts(&out_dir("stage2b"), false, None))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("detector.safetensors") && e.contains("widths"),
+        "{e}"
+    );
+    let _ = std::fs::remove_dir_all(&first);
+    let _ = std::fs::remove_dir_all(&second);
 }
 
 #[test]

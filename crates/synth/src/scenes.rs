@@ -14,7 +14,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::crops::{check_ranges, random_light};
-use crate::{photometric, random_rotation, Backgrounds, Photometric, SynthError, SynthModel};
+use crate::{photometric, Backgrounds, Photometric, RotationPrior, SynthError, SynthModel};
 
 /// Sampling ranges of [`SceneSampler`].
 #[derive(Clone, Debug)]
@@ -40,6 +40,8 @@ pub struct SceneSamplerConfig {
     /// a shrunk camera image).
     pub supersample: u32,
     pub photometric: Photometric,
+    /// How each object's rotation is drawn (the camera's view of it at the image centre).
+    pub rotations: RotationPrior,
 }
 
 /// One training image.
@@ -92,6 +94,7 @@ impl SceneSampler {
                 c.max_objects, c.supersample, c.min_visible_fraction
             )));
         }
+        c.rotations.validate().map_err(SynthError::Config)?;
         let refs: Vec<&Mesh> = models.iter().map(|m| &m.mesh).collect();
         let store = MeshStore::new(&ctx, &refs)?;
         Ok(Self {
@@ -154,7 +157,7 @@ impl SceneSampler {
         let (w, h) = (c.image_size.0 as f64, c.image_size.1 as f64);
         for m in picked {
             let model = &self.models[m];
-            let rot = DMat3::from_cols_array(&random_rotation(rng)).transpose();
+            let rot = DMat3::from_cols_array(&c.rotations.sample(rng)).transpose();
             let z = rng.random_range(c.distance.0..=c.distance.1);
             let u = rng.random_range(0.05..0.95) * w;
             let v = rng.random_range(0.05..0.95) * h;

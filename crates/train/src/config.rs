@@ -71,7 +71,7 @@ pub enum RotationConfig {
 }
 
 impl RotationConfig {
-    fn is_uniform(&self) -> bool {
+    pub(crate) fn is_uniform(&self) -> bool {
         *self == RotationConfig::Uniform
     }
 

@@ -25,7 +25,7 @@ use dpod_render::Intrinsics;
 use dpod_synth::{Backgrounds, SceneSample, SceneSampler, SceneSamplerConfig};
 use serde::{Deserialize, Serialize};
 
-use crate::{load_synth_models, CameraConfig, TrainError, TrainOptions};
+use crate::{load_synth_models, CameraConfig, RotationConfig, TrainError, TrainOptions};
 
 const VALIDATION_SEED: u64 = 0x0de7_ec70_7a11_da7e;
 const ANCHOR_SEED: u64 = 0x00a1_c402_5eed;
@@ -57,6 +57,10 @@ pub struct SceneConfig {
     pub min_visible_fraction: f64,
     pub min_pixels: u64,
     pub supersample: u32,
+    /// Each object's rotation: `"uniform"` (default) or `{"view_sphere": ...}` as in a CENet
+    /// run's `sampler.rotations`.
+    #[serde(skip_serializing_if = "RotationConfig::is_uniform")]
+    pub rotations: RotationConfig,
 }
 
 impl Default for SceneConfig {
@@ -69,6 +73,7 @@ impl Default for SceneConfig {
             min_visible_fraction: 0.15,
             min_pixels: 12,
             supersample: 2,
+            rotations: RotationConfig::Uniform,
         }
     }
 }
@@ -118,6 +123,10 @@ pub struct DetectTrainConfig {
     pub anchor_images: usize,
     #[serde(default)]
     pub scenes: SceneConfig,
+    /// A detector file to start from instead of the seed's initialisation (a further stage of
+    /// training); its objects and network must be this config's, and its anchors are kept.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub init_weights: Option<PathBuf>,
 }
 
 /// `p` relative to `dir` unless absolute.
@@ -137,6 +146,7 @@ impl DetectTrainConfig {
         let dir = path.parent().unwrap_or(Path::new("."));
         c.models = resolve(dir, &c.models);
         c.backgrounds = c.backgrounds.map(|b| resolve(dir, &b));
+        c.init_weights = c.init_weights.map(|w| resolve(dir, &w));
         c.validate()
             .map_err(|m| TrainError::io(path, format!("config: {m}")))?;
         Ok(c)
@@ -204,6 +214,10 @@ impl DetectTrainConfig {
                 s.supersample
             ));
         }
+        s.rotations
+            .prior()
+            .validate()
+            .map_err(|e| format!("scenes.rotations: {e}"))?;
         Ok(())
     }
 
@@ -327,6 +341,31 @@ fn plot(rows: &[Row], path: &Path) -> Result<(), TrainError> {
     dpod_plot::save_png_atomic(&img, path).map_err(|e| TrainError::io(path, e))
 }
 
+/// The detector of `init_weights`, checked against the run's objects and network.
+fn initial_detector(path: &Path, cfg: &DetectTrainConfig) -> Result<DetectorWeights, TrainError> {
+    let w = DetectorWeights::load(path).map_err(detect_err)?;
+    let c = &w.config;
+    let n = &cfg.network;
+    if c.objects != cfg.objects
+        || (c.input_width, c.input_height, c.widths) != (n.input_width, n.input_height, n.widths)
+    {
+        return Err(TrainError::Config(format!(
+            "init_weights {} detects objects {:?} with input {} × {} and widths {:?}; the config \
+             asks for objects {:?}, {} × {}, {:?}",
+            path.display(),
+            c.objects,
+            c.input_width,
+            c.input_height,
+            c.widths,
+            cfg.objects,
+            n.input_width,
+            n.input_height,
+            n.widths
+        )));
+    }
+    Ok(w)
+}
+
 /// Network inputs (planar, normalised) and targets of a batch of scenes.
 fn batch_inputs(cfg: &DetectorConfig, samples: &[SceneSample]) -> (Vec<f32>, [Vec<f32>; 2]) {
     let mut input = Vec::new();
@@ -436,6 +475,7 @@ pub fn train_detector(
         min_pixels: cfg.scenes.min_pixels,
         supersample: cfg.scenes.supersample,
         photometric: Default::default(),
+        rotations: cfg.scenes.rotations.prior(),
     };
     let models = loaded.into_iter().map(|l| l.model).collect();
     let mut sampler = SceneSampler::new(ctx.clone(), models, backgrounds, sc)?;
@@ -475,6 +515,8 @@ pub fn train_detector(
         };
         rows.retain(|r| r.step <= step);
         (w, step, Some(adam), rows)
+    } else if let Some(p) = &cfg.init_weights {
+        (initial_detector(p, cfg)?, 0, None, Vec::new())
     } else {
         // Anchors from the boxes of a fixed sample of scenes.
         let mut wh = Vec::new();
@@ -593,4 +635,73 @@ pub fn train_detector(
         validation: last_val,
         model,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn config() -> DetectTrainConfig {
+        DetectTrainConfig {
+            models: "models".into(),
+            objects: vec![1, 5],
+            network: DetectNetwork {
+                input_width: 320,
+                input_height: 256,
+                widths: [16, 32, 64, 128, 256],
+            },
+            backgrounds: None,
+            batch_size: 8,
+            steps: 10,
+            seed: 1,
+            lr: 1e-3,
+            lr_milestones: vec![],
+            lr_gamma: 0.1,
+            weight_decay: 0.0,
+            validation_every: 5,
+            validation_samples: 8,
+            checkpoint_every: 5,
+            anchor_images: 16,
+            scenes: SceneConfig::default(),
+            init_weights: None,
+        }
+    }
+
+    #[test]
+    fn new_fields_are_optional_and_absent_at_their_defaults() {
+        // A config of an earlier build (no rotations, no init_weights) serialises as before,
+        // so its checkpoints still resume.
+        let json = serde_json::to_string(&config()).unwrap();
+        assert!(
+            !json.contains("rotations") && !json.contains("init_weights"),
+            "{json}"
+        );
+        let back: DetectTrainConfig = serde_json::from_str(&json).unwrap();
+        assert_eq!(back, config());
+        let mut c = config();
+        c.scenes.rotations = RotationConfig::ViewSphere {
+            elevation: [10.0, 80.0],
+            roll: 30.0,
+        };
+        c.init_weights = Some("stage1/detector.safetensors".into());
+        let json = serde_json::to_string(&c).unwrap();
+        assert!(
+            json.contains(r#""rotations":{"view_sphere":{"elevation":[10.0,80.0],"roll":30.0}}"#)
+                && json.contains(r#""init_weights":"stage1/detector.safetensors""#),
+            "{json}"
+        );
+        assert_eq!(serde_json::from_str::<DetectTrainConfig>(&json).unwrap(), c);
+        assert_eq!(c.validate(), Ok(()));
+    }
+
+    #[test]
+    fn bad_view_sphere_bounds_are_refused() {
+        let mut c = config();
+        c.scenes.rotations = RotationConfig::ViewSphere {
+            elevation: [60.0, 10.0],
+            roll: 30.0,
+        };
+        let e = c.validate().unwrap_err();
+        assert!(e.contains("scenes.rotations"), "{e}");
+    }
 }
