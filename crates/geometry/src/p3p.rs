@@ -341,7 +341,8 @@ mod tests {
 
     /// Ferrari's roots against the companion matrix's on fresh random quartics: with 4, 2 or 0
     /// real roots (products of random linear and quadratic factors, a random scale) and the
-    /// Grunert quartics of random P3P configurations, the same real roots to 1e-7 relative.
+    /// Grunert quartics of random P3P configurations, the same real roots to 1e-7 relative (more
+    /// where the roots are ill-conditioned, see `sensitivity`).
     #[test]
     fn ferrari_matches_companion_eigenvalues() {
         use rand::{Rng, SeedableRng};
@@ -416,9 +417,24 @@ mod tests {
                 reference.len(),
                 "seed {seed}: {c:?}: Ferrari {fast:?}, companion {reference:?}"
             );
+            // Backward-stable root finders move a root by up to about ε Σ|c_i||v|^i / |p'(v)|
+            // (first order), which is large where roots cluster, complex ones included (a
+            // near-quadruple root left two real roots 0.002 apart that the methods placed
+            // 8e-7 apart); the tolerance grows with that conditioning.
+            let sensitivity = |v: f64| {
+                let (mut scale, mut slope) = (0.0, 0.0);
+                for (i, ci) in c.iter().enumerate() {
+                    let k = (4 - i) as i32;
+                    scale += ci.abs() * v.abs().powi(k);
+                    if k > 0 {
+                        slope += f64::from(k) * ci * v.powi(k - 1);
+                    }
+                }
+                f64::EPSILON * scale / slope.abs()
+            };
             for (a, b) in fast.iter().zip(&reference) {
                 assert!(
-                    (a - b).abs() <= 1e-7 * (1.0 + b.abs()),
+                    (a - b).abs() <= 1e-7 * (1.0 + b.abs()) + 64.0 * sensitivity(*b),
                     "seed {seed}: {c:?}: Ferrari {fast:?}, companion {reference:?}"
                 );
             }
