@@ -149,7 +149,9 @@ fn a_run_from_init_weights_starts_from_that_detector() {
     train_detector(gpu(), &cfg, &opts(&first, false, None)).unwrap();
     let init = first.join("detector.safetensors");
     let a = dpod_detect::DetectorWeights::load(&init).unwrap();
-    // One step at a vanishing learning rate: the weights are the file's (anchors included).
+    // One step at a vanishing learning rate: the weights are the file's (anchors included); the
+    // batch norms' running statistics move by their momentum (0.1) whatever the learning rate,
+    // from the file's values, not from a fresh start's (mean 0, variance 1).
     let mut next = tiny(1);
     next.validation_samples = 4;
     next.seed = 77;
@@ -161,6 +163,22 @@ fn a_run_from_init_weights_starts_from_that_detector() {
     assert_eq!(a.config, b.config, "objects, network and anchors kept");
     for (name, (_, t)) in &a.tensors {
         let u = &b.tensors[name].1;
+        let fresh = if name.ends_with("running_mean") {
+            Some(0.0)
+        } else if name.ends_with("running_var") {
+            Some(1.0)
+        } else {
+            None
+        };
+        if let Some(fresh) = fresh {
+            let from_file: f32 = t.iter().zip(u).map(|(x, y)| (x - y).abs()).sum();
+            let from_fresh: f32 = u.iter().map(|y| (y - fresh).abs()).sum();
+            assert!(
+                2.0 * from_file < from_fresh,
+                "{name}: {from_file} from the file's statistics, {from_fresh} from a fresh start's"
+            );
+            continue;
+        }
         let worst = t
             .iter()
             .zip(u)
