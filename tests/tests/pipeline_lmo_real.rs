@@ -15,15 +15,25 @@ use dpod_data::{BopDataset, Scene};
 use dpod_eval::{EvalConfig, EvalModels};
 use dpod_tests::{data_dir, gpu};
 
-/// Measured with ground-truth boxes (383 crops, 379 poses, 365 targets; the ape after its
-/// stage 3): AR_MSSD 0.034, AR_MSPD 0.196, ADD(-S) 0.027; mean mask IoU 0.672 against 0.592
-/// for the box as the mask; median correspondence error 47.2 mm (the model centre as every
-/// prediction: 50.2 mm). Before the ape's stage 3: AR_MSPD 0.142.
-const GT_AR_MSPD_FLOOR: f64 = 0.17;
+/// Measured with ground-truth boxes (383 crops, 379 poses, 365 targets; every object after its
+/// stage 3, the shipped bf16 weights): AR_MSSD 0.079, AR_MSPD 0.388, AR (MSSD + MSPD) 0.233,
+/// ADD(-S) 0.036; mean mask IoU 0.689 against 0.592 for the box as the mask; median
+/// correspondence error 34.9 mm against 49.3 mm for the model centre as every prediction
+/// (0.71 of it). With the ape's stage 3 alone: AR_MSPD 0.196, AR 0.115.
+const GT_FLOORS: Floors = Floors {
+    ar: 0.21,
+    ar_mspd: 0.36,
+    corr_over_centre: 0.76,
+};
 /// With the built-in detector's boxes (206 detections, 68 on an instance of their object):
-/// AR_MSPD 0.038 (0.016 before the ape's stage 3), mean mask IoU 0.745 against 0.495 for the
-/// box.
-const BUILTIN_AR_MSPD_FLOOR: f64 = 0.03;
+/// AR_MSPD 0.065, AR 0.037 (0.038 and 0.020 with the ape's stage 3 alone), mean mask IoU 0.750
+/// against 0.495 for the box, median correspondence error 31.7 mm against the centre's 39.8 mm
+/// over the 66 crops that show their object (0.80 of it).
+const BUILTIN_FLOORS: Floors = Floors {
+    ar: 0.03,
+    ar_mspd: 0.055,
+    corr_over_centre: 0.9,
+};
 /// How far CENet's real-image masks must beat the box taken as the mask (mean IoU).
 const MASK_OVER_BOX: f64 = 0.05;
 
@@ -161,25 +171,32 @@ impl CropFigures {
     }
 }
 
-/// The floors of one kind of boxes; with `beat_centre`, CENet's coordinates must also be closer
-/// to the truth than the model centre is (they carry more than the object's extent).
-fn check(
-    (rep, crops): (dpod_eval::EvalReport, CropFigures),
-    ar_mspd_floor: f64,
-    beat_centre: bool,
-) {
-    if beat_centre {
-        assert!(
-            crops.corr_err_mm < crops.centre_err_mm,
-            "median correspondence error {} mm, not below the model centre's {} mm",
-            crops.corr_err_mm,
-            crops.centre_err_mm
-        );
-    }
+/// What one kind of boxes must reach.
+struct Floors {
+    /// AR (MSSD + MSPD): the mean of the two.
+    ar: f64,
+    ar_mspd: f64,
+    /// The largest allowed ratio of CENet's median correspondence error to the model centre's:
+    /// the coordinates must carry more than the object's extent.
+    corr_over_centre: f64,
+}
+
+/// The floors of one kind of boxes.
+fn check((rep, crops): (dpod_eval::EvalReport, CropFigures), floors: &Floors) {
     assert!(
-        rep.ar_mspd >= ar_mspd_floor,
-        "AR_MSPD {} below {ar_mspd_floor}",
-        rep.ar_mspd
+        crops.corr_err_mm <= floors.corr_over_centre * crops.centre_err_mm,
+        "median correspondence error {} mm, not below {} × the model centre's {} mm",
+        crops.corr_err_mm,
+        floors.corr_over_centre,
+        crops.centre_err_mm
+    );
+    let ar = 0.5 * (rep.ar_mssd + rep.ar_mspd);
+    assert!(ar >= floors.ar, "AR (MSSD + MSPD) {ar} below {}", floors.ar);
+    assert!(
+        rep.ar_mspd >= floors.ar_mspd,
+        "AR_MSPD {} below {}",
+        rep.ar_mspd,
+        floors.ar_mspd
     );
     assert!(
         crops.mask_iou >= crops.box_iou + MASK_OVER_BOX,
@@ -192,13 +209,13 @@ fn check(
 #[test]
 fn ground_truth_boxes() {
     if let Some(r) = estimate_and_evaluate(false) {
-        check(r, GT_AR_MSPD_FLOOR, true);
+        check(r, &GT_FLOORS);
     }
 }
 
 #[test]
 fn builtin_detector_boxes() {
     if let Some(r) = estimate_and_evaluate(true) {
-        check(r, BUILTIN_AR_MSPD_FLOOR, false);
+        check(r, &BUILTIN_FLOORS);
     }
 }
