@@ -190,8 +190,14 @@ fn check((rep, crops): (dpod_eval::EvalReport, CropFigures), floors: &Floors) {
         floors.corr_over_centre,
         crops.centre_err_mm
     );
-    let ar = 0.5 * (rep.ar_mssd + rep.ar_mspd);
-    assert!(ar >= floors.ar, "AR (MSSD + MSPD) {ar} below {}", floors.ar);
+    // Without VSD the report's AR is (AR_MSSD + AR_MSPD) / 2.
+    assert!(
+        rep.ar >= floors.ar,
+        "AR ({}) {} below {}",
+        rep.ar_label,
+        rep.ar,
+        floors.ar
+    );
     assert!(
         rep.ar_mspd >= floors.ar_mspd,
         "AR_MSPD {} below {}",

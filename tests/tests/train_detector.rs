@@ -151,7 +151,7 @@ fn a_run_from_init_weights_starts_from_that_detector() {
     let a = dpod_detect::DetectorWeights::load(&init).unwrap();
     // One step at a vanishing learning rate: the weights are the file's (anchors included); the
     // batch norms' running statistics move by their momentum (0.1) whatever the learning rate,
-    // from the file's values, not from a fresh start's (mean 0, variance 1).
+    // from the file's values, not from a fresh start's (`DetectorWeights::init`).
     let mut next = tiny(1);
     next.validation_samples = 4;
     next.seed = 77;
@@ -161,18 +161,13 @@ fn a_run_from_init_weights_starts_from_that_detector() {
     train_detector(gpu(), &next, &opts(&second, false, None)).unwrap();
     let b = dpod_detect::DetectorWeights::load(&second.join("detector.safetensors")).unwrap();
     assert_eq!(a.config, b.config, "objects, network and anchors kept");
+    let start = dpod_detect::DetectorWeights::init(&a.config, 0).unwrap();
     for (name, (_, t)) in &a.tensors {
         let u = &b.tensors[name].1;
-        let fresh = if name.ends_with("running_mean") {
-            Some(0.0)
-        } else if name.ends_with("running_var") {
-            Some(1.0)
-        } else {
-            None
-        };
-        if let Some(fresh) = fresh {
+        if name.contains(".running_") {
+            let fresh = &start.tensors[name].1;
             let from_file: f32 = t.iter().zip(u).map(|(x, y)| (x - y).abs()).sum();
-            let from_fresh: f32 = u.iter().map(|y| (y - fresh).abs()).sum();
+            let from_fresh: f32 = fresh.iter().zip(u).map(|(x, y)| (x - y).abs()).sum();
             assert!(
                 2.0 * from_file < from_fresh,
                 "{name}: {from_file} from the file's statistics, {from_fresh} from a fresh start's"
