@@ -16,12 +16,13 @@
 //!   arguments go to every `dpod train` run (e.g. `--resume` after an interruption).
 //! - `train-lmo`: retrains the eight LM-O CENets (synthetic data only) one after the other, each
 //!   in two stages: `assets/lmo/cenet/obj_*/train.json` in `target/train-lmo/`, then
-//!   `finetune.json` from its result in `target/train-lmo-ft/`, and where there is a
-//!   `stage3.json`, that from stage 2's result in `target/train-lmo-s3/`; writes each model of
-//!   the last stage (as bf16), every stage's logs and curves (`finetune_`, `stage3_` prefixes)
+//!   `finetune.json` from its result in `target/train-lmo-ft/`, then each `stageK.json` there
+//!   is (K = 3, 4, …) from the stage before's result in `target/train-lmo-sK/`; writes each
+//!   model of the last stage (as bf16), every stage's logs and curves (`finetune_`, `stageK_`
+//!   prefixes)
 //!   and the validation metrics into its
 //!   `assets/lmo/cenet/obj_*` folder. Extra arguments go to every `dpod train` run.
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::{Command, ExitCode};
 
 const APT_PACKAGES: &[&str] = &["mesa-vulkan-drivers", "libvulkan1"];
@@ -191,21 +192,34 @@ fn train_lmo(extra: &[String]) -> Result<(), String> {
         let dir = Path::new("assets/lmo/cenet").join(format!("obj_{id:06}"));
         // Stage 1 (train.json) from the pretrained encoder, stage 2 (finetune.json, whose
         // `init_weights` names stage 1's model) on the view sphere.
-        // Where a `stage3.json` exists, a third stage continues from stage 2's model and is
-        // the one shipped.
+        // The last stage is the one shipped.
         let mut stages = vec![
-            ("train.json", Path::new("target/train-lmo"), ""),
             (
-                "finetune.json",
-                Path::new("target/train-lmo-ft"),
-                "finetune_",
+                "train.json".to_string(),
+                PathBuf::from("target/train-lmo"),
+                String::new(),
+            ),
+            (
+                "finetune.json".to_string(),
+                PathBuf::from("target/train-lmo-ft"),
+                "finetune_".to_string(),
             ),
         ];
-        if dir.join("stage3.json").exists() {
-            stages.push(("stage3.json", Path::new("target/train-lmo-s3"), "stage3_"));
+        // Further stages (`stage3.json`, `stage4.json`, …), each from the one before, while
+        // their configs exist.
+        for k in 3.. {
+            let config = format!("stage{k}.json");
+            if !dir.join(&config).exists() {
+                break;
+            }
+            stages.push((
+                config,
+                PathBuf::from(format!("target/train-lmo-s{k}")),
+                format!("stage{k}_"),
+            ));
         }
-        let last = stages.last().expect("two stages at least").1;
-        for (config, root, prefix) in stages.iter().copied() {
+        let last = stages.last().expect("two stages at least").1.clone();
+        for (config, root, prefix) in &stages {
             let out = root.join(format!("obj_{id:06}"));
             let mut train = dpod_release(&["train", "--config"]);
             train.arg(dir.join(config)).arg("--out").arg(&out);
