@@ -54,6 +54,14 @@ pub struct RefineConfig {
     /// majority of the views; otherwise every view keeps its initial pose, so that the poor
     /// predictions of one view cannot pull the estimates away.
     pub require_majority: bool,
+    /// A view with its own initial estimate keeps it where that estimate's score (as above)
+    /// is below this fraction of the refined pose's, i.e. where the joint pose explains the
+    /// view's predictions more than 1 / fraction times worse: the joint pose then is another
+    /// view's solution (eq. 7's reference) that this view's evidence does not support, not a
+    /// refinement of its own. 0 turns the rule off; 1 keeps every estimate that scores better.
+    /// 0.5: on the demo sequence the refinement to 1.7 mm scores 0.80 × the view's own 9.5 mm
+    /// estimate and must pass.
+    pub keep_initial_below: f64,
 }
 
 impl Default for RefineConfig {
@@ -70,6 +78,7 @@ impl Default for RefineConfig {
             mask_threshold: 0.5,
             soft: SoftParams::default(),
             require_majority: true,
+            keep_initial_below: 0.5,
         }
     }
 }
@@ -478,6 +487,9 @@ impl MultiViewRefiner {
         let start: Vec<Pose> = xis.iter().map(|xi| xi.compose(&pose_ref)).collect();
         let accepted = !cfg.require_majority
             || self.majority_better(views, &poses, &start, start_scores, cfg)?;
+        if accepted && cfg.keep_initial_below > 0.0 {
+            self.keep_supported_initial(views, &mut poses, cfg)?;
+        }
         if !accepted {
             // As if unrefined: each view's own estimate, the reference's carried elsewhere.
             poses = views
@@ -494,6 +506,38 @@ impl MultiViewRefiner {
             final_loss,
             accepted,
         })
+    }
+
+    /// Replaces `refined[k]` by view `k`'s own initial pose where that scores much better in
+    /// view `k` (see [`RefineConfig::keep_initial_below`]).
+    fn keep_supported_initial(
+        &mut self,
+        views: &[RefineView],
+        refined: &mut [Pose],
+        cfg: &RefineConfig,
+    ) -> Result<(), RefineError> {
+        if views.iter().all(|v| v.initial.is_none()) {
+            return Ok(());
+        }
+        let own: Vec<Pose> = views
+            .iter()
+            .zip(refined.iter())
+            .map(|(v, r)| self.symmetries.canonical_pose(&v.initial.unwrap_or(*r)))
+            .collect();
+        let after: Vec<Pose> = refined
+            .iter()
+            .map(|p| self.symmetries.canonical_pose(p))
+            .collect();
+        let (ta, _) = self.terms(views, &after, cfg, &cfg.soft)?;
+        let (to, _) = self.terms(views, &own, cfg, &cfg.soft)?;
+        for (k, v) in views.iter().enumerate() {
+            if let Some(initial) = v.initial {
+                if to[k].score() < cfg.keep_initial_below * ta[k].score() {
+                    refined[k] = initial;
+                }
+            }
+        }
+        Ok(())
     }
 
     /// Whether `refined` scores better than `start` (poses per view) in more than half of the

@@ -1,0 +1,185 @@
+//! Multi-view refinement on real images (issue 17): `dpod refine`'s path on the first 8 of the
+//! 50 real LM-O test images. Per-view RGB poses from the shipped CENets with ground-truth boxes
+//! (`bbox_visib`), then joint refinement in sets of 2 views drawn at random (seed 0, as
+//! `dpod refine --views 2` samples by default), the relative cameras taken from the can's
+//! ground-truth pose in each image (`--camera-poses gt:5`, the paper's protocol). Refinement must
+//! not lower the AR (MSSD + MSPD, BOP19, no VSD) of the per-view estimates, and must report a
+//! finite pose in front of the camera for every object and view it was given.
+//!
+//! Measured with the shipped networks (the eggbox after stage 4, the others after stage 3):
+//! AR 0.2450 -> 0.2458 (AR_MSPD 0.407 -> 0.408, the cat's poses), 200–280 s for the 4 sets
+//! beside two trainings. Without `RefineConfig::keep_initial_below` (and the eggbox's stage 3)
+//! the glue's pose in one view followed the other view's estimate 145 mm away, which explains
+//! that view's predictions 5× worse than its own estimate, and the AR fell, 0.2425 -> 0.2392.
+use std::collections::BTreeSet;
+use std::path::PathBuf;
+
+use dpod::estimate::{estimate_images, DetectionSource, NetworksConfig, StageTimes};
+use dpod::multiview::{camera_poses, refine_models, refine_scene, view_sets, CameraPoses};
+use dpod::pipeline::{Pipeline, Variant};
+use dpod_data::{BopDataset, Scene};
+use dpod_eval::{Estimate, EvalConfig, EvalModels, EvalReport};
+use dpod_refine::{RefineConfig, ViewSampling};
+use dpod_tests::{data_dir, gpu};
+
+/// Images refined (the first of the scene by id): 4 sets of 2 views.
+const IMAGES: usize = 8;
+/// How much AR the refined poses may lose against the per-view ones: none beyond rounding.
+const AR_SLACK: f64 = 1e-9;
+/// Below what the shipped networks measure on these 8 images (see the measured figures printed).
+const AR_FLOOR: f64 = 0.2;
+
+fn evaluate(
+    ds: &BopDataset,
+    images: &BTreeSet<u32>,
+    estimates: &[Estimate],
+    models: &EvalModels,
+) -> EvalReport {
+    let targets: Vec<_> = ds
+        .test_targets()
+        .unwrap()
+        .expect("LM-O has test targets")
+        .into_iter()
+        .filter(|t| images.contains(&t.im_id))
+        .collect();
+    dpod_eval::evaluate(
+        ds,
+        "test",
+        &targets,
+        estimates,
+        models,
+        &EvalConfig::default(),
+        None,
+        false,
+    )
+    .unwrap()
+}
+
+#[test]
+fn two_view_refinement_keeps_or_raises_the_real_images_ar() {
+    let Some(data) = data_dir() else {
+        return;
+    };
+    let root = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/.."));
+    let ctx = gpu();
+    let ds = BopDataset::open(data.join("lmo")).unwrap();
+    let infos = dpod_mesh::load_models_info(&ds.models_info_path()).unwrap();
+    let nets = NetworksConfig::load(&root.join("assets/lmo/cenet/networks.json")).unwrap();
+    let predictor = nets.predictor(&ctx, &infos).unwrap();
+    let mut pipeline = Pipeline::new(predictor, Variant::Rgb);
+    pipeline.crop_size = pipeline.predictor.crop_size().unwrap();
+
+    let sid = ds.scene_ids("test").unwrap()[0];
+    let scene = Scene::open(&ds, "test", sid).unwrap();
+    let images: Vec<u32> = scene.image_ids().into_iter().take(IMAGES).collect();
+    assert_eq!(images.len(), IMAGES);
+    let mut times = StageTimes::default();
+    let per_view = estimate_images(
+        &mut pipeline,
+        &ds,
+        &scene,
+        sid,
+        &images,
+        &mut DetectionSource::GroundTruth,
+        None,
+        &mut times,
+        |_, _| Ok(()),
+    )
+    .unwrap();
+
+    let cams = camera_poses(&scene, CameraPoses::FromGroundTruth(5)).unwrap();
+    let sets = view_sets(&images, &cams, 2, ViewSampling::Random(0));
+    assert_eq!(sets.len(), IMAGES / 2);
+    assert!(sets.iter().all(|s| s.len() == 2), "{sets:?}");
+    let mut models = refine_models(&ctx, &ds, &infos, nets.networks.keys().copied()).unwrap();
+    // `dpod refine`'s iteration cap.
+    let cfg = RefineConfig {
+        max_iterations: 80,
+        ..Default::default()
+    };
+    let t0 = std::time::Instant::now();
+    let refined = refine_scene(
+        &scene,
+        sid,
+        &per_view,
+        &cams,
+        &sets,
+        &mut pipeline.predictor,
+        &mut models,
+        &cfg,
+    )
+    .unwrap();
+    let secs = t0.elapsed().as_secs_f64();
+
+    // A refined row for every per-view pose, and one for every view of a set where the
+    // object had a per-view pose in another view of it (the joint pose carried over), each a
+    // pose in front of the camera.
+    let pairs = |v: &[Estimate]| -> BTreeSet<(u32, u32)> {
+        v.iter().map(|e| (e.im_id, e.obj_id)).collect()
+    };
+    let (refined_pairs, per_view_pairs) = (pairs(&refined), pairs(&per_view));
+    assert_eq!(
+        refined.len(),
+        refined_pairs.len(),
+        "one row per image and object"
+    );
+    let expected: BTreeSet<(u32, u32)> = sets
+        .iter()
+        .flat_map(|set| {
+            let objects: BTreeSet<u32> = per_view_pairs
+                .iter()
+                .filter(|(im, _)| set.contains(im))
+                .map(|&(_, o)| o)
+                .collect();
+            set.iter()
+                .flat_map(move |&im| objects.clone().into_iter().map(move |o| (im, o)))
+        })
+        .collect();
+    assert_eq!(refined_pairs, expected, "refined rows");
+    assert!(refined_pairs.is_superset(&per_view_pairs));
+    for e in &refined {
+        assert!(
+            e.r.iter().chain(&e.t).all(|v| v.is_finite()) && e.t[2] > 0.0,
+            "a refined pose in front of the camera: {e:?}"
+        );
+    }
+
+    let ids: BTreeSet<u32> = per_view.iter().map(|e| e.obj_id).collect();
+    let eval_models = EvalModels::load(&ds, &ids.into_iter().collect::<Vec<_>>()).unwrap();
+    let image_set: BTreeSet<u32> = images.iter().copied().collect();
+    let before = evaluate(&ds, &image_set, &per_view, &eval_models);
+    let after = evaluate(&ds, &image_set, &refined, &eval_models);
+    eprintln!(
+        "{IMAGES} real LM-O images, {} sets of 2 views, {} poses refined in {secs:.0} s: \
+         AR {:.4} -> {:.4}, AR_MSSD {:.4} -> {:.4}, AR_MSPD {:.4} -> {:.4}, \
+         ADD(-S) {:.3} -> {:.3}",
+        sets.len(),
+        refined.len(),
+        before.ar,
+        after.ar,
+        before.ar_mssd,
+        after.ar_mssd,
+        before.ar_mspd,
+        after.ar_mspd,
+        before.add_recall,
+        after.add_recall
+    );
+    for ((id, b), (_, a)) in before.per_object.iter().zip(&after.per_object) {
+        eprintln!(
+            "object {id:2}: {:2} targets, AR_MSSD {:.3} -> {:.3}, AR_MSPD {:.3} -> {:.3}",
+            b.targets, b.ar_mssd, a.ar_mssd, b.ar_mspd, a.ar_mspd
+        );
+    }
+    assert_eq!(before.targets, after.targets);
+    assert!(
+        after.ar >= before.ar - AR_SLACK,
+        "refinement lowered the AR: {} -> {}",
+        before.ar,
+        after.ar
+    );
+    assert!(
+        before.ar >= AR_FLOOR,
+        "per-view AR {} below {AR_FLOOR}",
+        before.ar
+    );
+}
