@@ -192,19 +192,13 @@ fn check((rep, crops): (dpod_eval::EvalReport, CropFigures), floors: &Floors) {
         crops.centre_err_mm
     );
     // Without VSD the report's AR is (AR_MSSD + AR_MSPD) / 2.
-    assert!(
-        rep.ar >= floors.ar,
-        "AR ({}) {} below {}",
-        rep.ar_label,
-        rep.ar,
-        floors.ar
-    );
-    assert!(
-        rep.ar_mspd >= floors.ar_mspd,
-        "AR_MSPD {} below {}",
-        rep.ar_mspd,
-        floors.ar_mspd
-    );
+    let ar = format!("AR ({})", rep.ar_label);
+    for (name, value, floor) in [
+        (ar.as_str(), rep.ar, floors.ar),
+        ("AR_MSPD", rep.ar_mspd, floors.ar_mspd),
+    ] {
+        assert!(value >= floor, "{name} {value} below {floor}");
+    }
     assert!(
         crops.mask_iou >= crops.box_iou + MASK_OVER_BOX,
         "mean mask IoU {} against {} for the box",

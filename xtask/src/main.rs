@@ -15,13 +15,12 @@
 //!   demo detector (`assets/demo/detector/train.json`) into `assets/demo/detector/`. Extra
 //!   arguments go to every `dpod train` run (e.g. `--resume` after an interruption).
 //! - `train-lmo`: retrains the eight LM-O CENets (synthetic data only) one after the other, each
-//!   in two stages: `assets/lmo/cenet/obj_*/train.json` in `target/train-lmo/`, then
+//!   in stages: `assets/lmo/cenet/obj_*/train.json` in `target/train-lmo/`, then
 //!   `finetune.json` from its result in `target/train-lmo-ft/`, then each `stageK.json` there
 //!   is (K = 3, 4, …) from the stage before's result in `target/train-lmo-sK/`; writes each
 //!   model of the last stage (as bf16), every stage's logs and curves (`finetune_`, `stageK_`
-//!   prefixes)
-//!   and the validation metrics into its
-//!   `assets/lmo/cenet/obj_*` folder. Extra arguments go to every `dpod train` run.
+//!   prefixes) and the validation metrics into its `assets/lmo/cenet/obj_*` folder. Extra
+//!   arguments go to every `dpod train` run.
 use std::path::{Path, PathBuf};
 use std::process::{Command, ExitCode};
 

@@ -485,10 +485,16 @@ impl MultiViewRefiner {
         let p = delta.compose(&pose_ref);
         let mut poses: Vec<Pose> = xis.iter().map(|xi| xi.compose(&p)).collect();
         let start: Vec<Pose> = xis.iter().map(|xi| xi.compose(&pose_ref)).collect();
+        // Both rules judge the refined pose by its per-view scores: rendered once.
+        let refined_scores = if cfg.require_majority || cfg.keep_initial_below > 0.0 {
+            self.scores(views, &poses, cfg)?
+        } else {
+            Vec::new()
+        };
         let accepted = !cfg.require_majority
-            || self.majority_better(views, &poses, &start, start_scores, cfg)?;
+            || self.majority_better(views, &refined_scores, &start, start_scores, cfg)?;
         if accepted && cfg.keep_initial_below > 0.0 {
-            self.keep_supported_initial(views, &mut poses, cfg)?;
+            self.keep_supported_initial(views, &mut poses, &refined_scores, cfg)?;
         }
         if !accepted {
             // As if unrefined: each view's own estimate, the reference's carried elsewhere.
@@ -508,12 +514,29 @@ impl MultiViewRefiner {
         })
     }
 
-    /// Replaces `refined[k]` by view `k`'s own initial pose where that scores much better in
-    /// view `k` (see [`RefineConfig::keep_initial_below`]).
+    /// Eq. 7's score (eq. 6's loss over the IoU of the predicted mask and the silhouette) of
+    /// `poses` in each view, at the unscaled σ, the poses taken to their symmetry-canonical form.
+    fn scores(
+        &mut self,
+        views: &[RefineView],
+        poses: &[Pose],
+        cfg: &RefineConfig,
+    ) -> Result<Vec<f64>, RefineError> {
+        let canon: Vec<Pose> = poses
+            .iter()
+            .map(|p| self.symmetries.canonical_pose(p))
+            .collect();
+        let (terms, _) = self.terms(views, &canon, cfg, &cfg.soft)?;
+        Ok(terms.iter().map(ViewTerms::score).collect())
+    }
+
+    /// Replaces `refined[k]` (scored `refined_scores[k]`) by view `k`'s own initial pose where
+    /// that scores much better in view `k` (see [`RefineConfig::keep_initial_below`]).
     fn keep_supported_initial(
         &mut self,
         views: &[RefineView],
         refined: &mut [Pose],
+        refined_scores: &[f64],
         cfg: &RefineConfig,
     ) -> Result<(), RefineError> {
         if views.iter().all(|v| v.initial.is_none()) {
@@ -522,17 +545,12 @@ impl MultiViewRefiner {
         let own: Vec<Pose> = views
             .iter()
             .zip(refined.iter())
-            .map(|(v, r)| self.symmetries.canonical_pose(&v.initial.unwrap_or(*r)))
+            .map(|(v, r)| v.initial.unwrap_or(*r))
             .collect();
-        let after: Vec<Pose> = refined
-            .iter()
-            .map(|p| self.symmetries.canonical_pose(p))
-            .collect();
-        let (ta, _) = self.terms(views, &after, cfg, &cfg.soft)?;
-        let (to, _) = self.terms(views, &own, cfg, &cfg.soft)?;
+        let own_scores = self.scores(views, &own, cfg)?;
         for (k, v) in views.iter().enumerate() {
             if let Some(initial) = v.initial {
-                if to[k].score() < cfg.keep_initial_below * ta[k].score() {
+                if own_scores[k] < cfg.keep_initial_below * refined_scores[k] {
                     refined[k] = initial;
                 }
             }
@@ -540,36 +558,25 @@ impl MultiViewRefiner {
         Ok(())
     }
 
-    /// Whether `refined` scores better than `start` (poses per view) in more than half of the
-    /// views (score: eq. 6's loss over the IoU of the predicted mask and the silhouette, as in
-    /// eq. 7, so that covering fewer predicted pixels does not count as explaining them; no
-    /// overlap scores worst).
+    /// Whether the refined poses (scored `refined_scores` per view) score better than `start`
+    /// (poses per view) in more than half of the views (score: see [`Self::scores`]; covering
+    /// fewer predicted pixels does not count as explaining them; no overlap scores worst).
     fn majority_better(
         &mut self,
         views: &[RefineView],
-        refined: &[Pose],
+        refined_scores: &[f64],
         start: &[Pose],
         start_scores: Option<Vec<f64>>,
         cfg: &RefineConfig,
     ) -> Result<bool, RefineError> {
-        let canon = |p: &[Pose]| -> Vec<Pose> {
-            p.iter()
-                .map(|p| self.symmetries.canonical_pose(p))
-                .collect()
-        };
-        let (after, start) = (canon(refined), canon(start));
         let before = match start_scores {
             Some(s) => s,
-            None => {
-                let (tb, _) = self.terms(views, &start, cfg, &cfg.soft)?;
-                tb.iter().map(ViewTerms::score).collect()
-            }
+            None => self.scores(views, start, cfg)?,
         };
-        let (ta, _) = self.terms(views, &after, cfg, &cfg.soft)?;
-        let better = ta
+        let better = refined_scores
             .iter()
             .zip(&before)
-            .filter(|(a, b)| a.score() < **b)
+            .filter(|(a, b)| a < b)
             .count();
         Ok(2 * better > views.len())
     }
