@@ -9,11 +9,12 @@ use std::sync::Arc;
 use dpod_cenet::{
     fill_holes_nearest, local_mean_subtract, CropTransform, IMAGENET_MEAN, IMAGENET_STD,
 };
-use dpod_geometry::{DMat3, DVec3, Pose, Symmetries};
+use dpod_geometry::{DMat3, DVec2, DVec3, Pose, Symmetries};
 use dpod_gpu::GpuContext;
 use dpod_mesh::Mesh;
 use dpod_render::{
-    Intrinsics, Light, MeshStore, NocsFrame, RenderInstance, RenderOptions, Renderer, View, NO_HIT,
+    Intrinsics, Light, MeshStore, NocsFrame, RenderInstance, RenderOptions, RenderedView, Renderer,
+    View, NO_HIT,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -64,6 +65,20 @@ pub struct CropSamplerConfig {
     /// vertex colours by [`CROP_MESH_COLOR_TOLERANCE`]; 0 renders the meshes as they are. Poses
     /// and boxes come from the full meshes either way.
     pub mesh_tolerance: f64,
+    /// Which box of the target the (jittered) crop is squared around.
+    pub framing: CropFraming,
+}
+
+/// The box a training crop is framed around before the jitter.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum CropFraming {
+    /// The target's whole projected box, occluded parts included.
+    #[default]
+    Whole,
+    /// The box of the target's visible pixels after occlusion, as test crops are framed
+    /// (BOP's `bbox_visib`, or a detector's box of what it sees). An occluded target is
+    /// rendered twice: around its whole box to find the visible pixels, then around their box.
+    Visible,
 }
 
 /// [`CropSamplerConfig::mesh_tolerance`] of training runs: 0.5 % of the diagonal, about a
@@ -94,6 +109,7 @@ impl Default for CropSamplerConfig {
             targets: Vec::new(),
             rotations: RotationPrior::Uniform,
             mesh_tolerance: 0.0,
+            framing: CropFraming::Whole,
         }
     }
 }
@@ -131,6 +147,43 @@ struct Planned {
     pose: Pose,
     crop: CropTransform,
     view: View,
+    /// The box jitter drawn: left, right, top and bottom sides' shifts as fractions of the
+    /// box's width or height.
+    jitter: [f64; 4],
+}
+
+/// `bbox` with `jitter` (see [`Planned::jitter`]) applied, each side at least 1 pixel.
+fn jittered(bbox: [f64; 4], jitter: [f64; 4]) -> [f64; 4] {
+    let (bw, bh) = (bbox[2], bbox[3]);
+    let [dx0, dx1, dy0, dy1] = [
+        jitter[0] * bw,
+        jitter[1] * bw,
+        jitter[2] * bh,
+        jitter[3] * bh,
+    ];
+    [
+        bbox[0] + dx0,
+        bbox[1] + dy0,
+        (bw + dx1 - dx0).max(1.0),
+        (bh + dy1 - dy0).max(1.0),
+    ]
+}
+
+/// The image-space box `[x, y, w, h]` of the pixels of `crop` where `mask` holds (pixel
+/// squares, so one pixel is a box of the crop's scale); `None` for an empty mask.
+fn mask_box(mask: impl Iterator<Item = bool>, crop: &CropTransform) -> Option<[f64; 4]> {
+    let s = crop.size;
+    let (mut lo, mut hi) = ([usize::MAX; 2], [0usize; 2]);
+    for (p, _) in mask.enumerate().filter(|(_, m)| *m) {
+        let (x, y) = (p % s, p / s);
+        lo = [lo[0].min(x), lo[1].min(y)];
+        hi = [hi[0].max(x + 1), hi[1].max(y + 1)];
+    }
+    (lo[0] != usize::MAX).then(|| {
+        let a = crop.to_image(DVec2::new(lo[0] as f64, lo[1] as f64));
+        let b = crop.to_image(DVec2::new(hi[0] as f64, hi[1] as f64));
+        [a.x, a.y, b.x - a.x, b.y - a.y]
+    })
 }
 
 fn tight_box(mesh: &Mesh, pose: &Pose, k: &Intrinsics) -> [f64; 4] {
@@ -315,17 +368,16 @@ impl CropSampler {
         let pose = Pose::new(rot, target - rot * Self::centre(m));
         // NOCS targets come from the disambiguated pose, which renders the same image.
         let pose = m.symmetries.canonical_pose(&pose);
-        let mut bbox = tight_box(&m.mesh, &pose, &k);
+        let bbox = tight_box(&m.mesh, &pose, &k);
         let j = cfg.box_jitter;
-        let (bw, bh) = (bbox[2], bbox[3]);
-        let (dx0, dx1) = (rng.random_range(-j..=j) * bw, rng.random_range(-j..=j) * bw);
-        let (dy0, dy1) = (rng.random_range(-j..=j) * bh, rng.random_range(-j..=j) * bh);
-        bbox = [
-            bbox[0] + dx0,
-            bbox[1] + dy0,
-            (bw + dx1 - dx0).max(1.0),
-            (bh + dy1 - dy0).max(1.0),
-        ];
+        let jitter: [f64; 4] = std::array::from_fn(|_| rng.random_range(-j..=j));
+        // An occluded target framed by its visible box is first rendered around its whole
+        // box, unjittered, so that every visible pixel is inside the crop.
+        let bbox = if occluded && cfg.framing == CropFraming::Visible {
+            bbox
+        } else {
+            jittered(bbox, jitter)
+        };
         let crop = CropTransform::square(&bbox, cfg.size as usize, 1.0)
             .expect("a finite box of positive size");
         let (fx, fy, cx, cy) = crop.crop_intrinsics(k.fx, k.fy, k.cx, k.cy);
@@ -354,7 +406,58 @@ impl CropSampler {
             pose,
             crop,
             view,
+            jitter,
         }
+    }
+
+    /// [`CropFraming::Visible`]: each target still occluded is rendered again through a crop
+    /// around the box of its visible pixels in `images`, with the sample's jitter.
+    fn reframe_visible(
+        &mut self,
+        plans: &mut [Planned],
+        images: &mut [RenderedView],
+    ) -> Result<(), SynthError> {
+        let cfg = &self.config;
+        let k = cfg.intrinsics;
+        let mut again = Vec::new();
+        for (i, plan) in plans.iter_mut().enumerate() {
+            if plan.view.instances.len() < 2 {
+                continue;
+            }
+            let visible = images[i].instance.iter().map(|&v| v == 0);
+            // The occlusion check keeps some of the target visible; an empty mask (a target
+            // outside its own crop) keeps the whole-box crop.
+            let Some(bbox) = mask_box(visible, &plan.crop) else {
+                continue;
+            };
+            let crop = CropTransform::square(&jittered(bbox, plan.jitter), cfg.size as usize, 1.0)
+                .expect("a finite box of positive size");
+            let (fx, fy, cx, cy) = crop.crop_intrinsics(k.fx, k.fy, k.cx, k.cy);
+            plan.view.intrinsics = Intrinsics { fx, fy, cx, cy };
+            plan.crop = crop;
+            again.push(i);
+        }
+        self.render_again(plans, images, &again)
+    }
+
+    /// Renders the views of `plans[i]` for each `i` of `which` again into `images[i]`.
+    fn render_again(
+        &mut self,
+        plans: &[Planned],
+        images: &mut [RenderedView],
+        which: &[usize],
+    ) -> Result<(), SynthError> {
+        if which.is_empty() {
+            return Ok(());
+        }
+        let views: Vec<View> = which.iter().map(|&i| plans[i].view.clone()).collect();
+        let rendered = self
+            .renderer
+            .render(&self.store, &views, &RenderOptions::default())?;
+        for (&i, im) in which.iter().zip(rendered) {
+            images[i] = im;
+        }
+        Ok(())
     }
 
     /// Samples `first .. first + n`: the same (seed, index) always gives the same sample.
@@ -387,17 +490,12 @@ impl CropSampler {
                     && (visible as f64) < (1.0 - cfg.max_occlusion) * full as f64
             })
             .collect();
-        if !redo.is_empty() {
-            for &i in &redo {
-                plans[i].view.instances.truncate(1);
-            }
-            let views: Vec<View> = redo.iter().map(|&i| plans[i].view.clone()).collect();
-            let again = self
-                .renderer
-                .render(&self.store, &views, &RenderOptions::default())?;
-            for (&i, im) in redo.iter().zip(again) {
-                images[i] = im;
-            }
+        for &i in &redo {
+            plans[i].view.instances.truncate(1);
+        }
+        self.render_again(&plans, &mut images, &redo)?;
+        if cfg.framing == CropFraming::Visible {
+            self.reframe_visible(&mut plans, &mut images)?;
         }
         let s = cfg.size as usize;
         let mut out = Vec::with_capacity(n);

@@ -11,8 +11,8 @@ mod scenes;
 pub use augment::{photometric, Photometric};
 pub use backgrounds::{list_images, photo_background, procedural_background, Backgrounds};
 pub use crops::{
-    CropSample, CropSampler, CropSamplerConfig, Modality, SynthModel, CROP_MESH_COLOR_TOLERANCE,
-    DEFAULT_CROP_MESH_TOLERANCE,
+    CropFraming, CropSample, CropSampler, CropSamplerConfig, Modality, SynthModel,
+    CROP_MESH_COLOR_TOLERANCE, DEFAULT_CROP_MESH_TOLERANCE,
 };
 pub use rotation::{random_rotation, view_sphere_rotation, RotationPrior};
 pub use scenes::{SceneSample, SceneSampler, SceneSamplerConfig};

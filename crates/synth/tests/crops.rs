@@ -4,7 +4,8 @@ use dpod_geometry::{DVec2, DVec3, Symmetries};
 use dpod_mesh::{primitives::demo_object, ModelInfo};
 use dpod_render::NocsFrame;
 use dpod_synth::{
-    Backgrounds, CropSampler, CropSamplerConfig, Modality, RotationPrior, SynthModel,
+    Backgrounds, CropFraming, CropSample, CropSampler, CropSamplerConfig, Modality, RotationPrior,
+    SynthModel,
 };
 
 fn model() -> SynthModel {
@@ -30,10 +31,9 @@ fn sampler(modality: Modality) -> CropSampler {
     CropSampler::new(ctx, vec![model(), model()], Backgrounds::procedural(), cfg).unwrap()
 }
 
-#[test]
-fn nocs_targets_project_back_to_their_pixels() {
-    let mut s = sampler(Modality::Rgb);
-    let samples = s.sample(3, 0, 8).unwrap();
+/// Every crop's NOCS targets reproject onto their own pixels through the sample's pose and
+/// crop transform.
+fn check_nocs_reprojection(s: &CropSampler, samples: &[CropSample]) {
     let k = s.config.intrinsics;
     let frame = model().frame;
     for (i, smp) in samples.iter().enumerate() {
@@ -66,6 +66,80 @@ fn nocs_targets_project_back_to_their_pixels() {
             "sample {i}: NOCS reprojects {worst} crop pixels off"
         );
     }
+}
+
+#[test]
+fn nocs_targets_project_back_to_their_pixels() {
+    let mut s = sampler(Modality::Rgb);
+    let samples = s.sample(3, 0, 8).unwrap();
+    check_nocs_reprojection(&s, &samples);
+}
+
+/// The longer side of the box of a sample's visible target pixels, in crop pixels.
+fn visible_extent(smp: &CropSample) -> usize {
+    let s = smp.crop.size;
+    let (mut lo, mut hi) = ([usize::MAX; 2], [0usize; 2]);
+    for p in (0..s * s).filter(|&p| smp.mask[p]) {
+        lo = [lo[0].min(p % s), lo[1].min(p / s)];
+        hi = [hi[0].max(p % s + 1), hi[1].max(p / s + 1)];
+    }
+    (hi[0].saturating_sub(lo[0])).max(hi[1].saturating_sub(lo[1]))
+}
+
+#[test]
+fn visible_framing_squares_the_crop_around_the_visible_pixels() {
+    let ctx = dpod_gpu::GpuContext::shared().expect("a GPU adapter (lavapipe in CI) is required");
+    let config = |framing| CropSamplerConfig {
+        size: 64,
+        box_jitter: 0.0,
+        occluder_probability: 1.0,
+        framing,
+        ..Default::default()
+    };
+    let mut whole = CropSampler::new(
+        ctx.clone(),
+        vec![model(), model()],
+        Backgrounds::procedural(),
+        config(CropFraming::Whole),
+    )
+    .unwrap();
+    let mut visible = CropSampler::new(
+        ctx,
+        vec![model(), model()],
+        Backgrounds::procedural(),
+        config(CropFraming::Visible),
+    )
+    .unwrap();
+    let (w, v) = (
+        whole.sample(7, 0, 12).unwrap(),
+        visible.sample(7, 0, 12).unwrap(),
+    );
+    check_nocs_reprojection(&visible, &v);
+    let (mut w_sum, mut v_sum) = (0, 0);
+    for (i, (a, b)) in w.iter().zip(&v).enumerate() {
+        // The same scene either way; only the crop around it differs.
+        assert_eq!(a.pose, b.pose, "sample {i}");
+        let (ea, eb) = (visible_extent(a), visible_extent(b));
+        // Without jitter the visible pixels span the square crop's longer side, up to the
+        // first render's pixel rounding (a pixel of the whole-box crop on each side).
+        let rounding = 2.0 * a.crop.scale / b.crop.scale;
+        assert!(
+            eb as f64 >= 64.0 - rounding - 1.0 && eb <= 64,
+            "sample {i}: the visible pixels span {eb} of 64 (whole-box framing: {ea})"
+        );
+        // The visible box lies in the whole one, up to that rounding.
+        assert!(
+            b.crop.scale <= a.crop.scale * (1.0 + 2.0 / 64.0) + 1e-9,
+            "sample {i}: crop scale {} with visible framing, {} with whole-box framing",
+            b.crop.scale,
+            a.crop.scale
+        );
+        w_sum += ea;
+        v_sum += eb;
+    }
+    // Occlusion shrinks the visible box in some samples, which the whole-box framing leaves
+    // smaller than the crop.
+    assert!(v_sum > w_sum, "visible {v_sum} against whole {w_sum}");
 }
 
 #[test]

@@ -53,6 +53,32 @@ pub struct SamplerConfig {
     /// `CropSamplerConfig::mesh_tolerance`); 0 renders the meshes as loaded. Default 0.005.
     #[serde(skip_serializing_if = "is_default_mesh_tolerance")]
     pub mesh_tolerance: f64,
+    /// The box the crops are squared around: `"whole"` (default: the whole projected box) or
+    /// `"visible"` (the visible pixels' box after occlusion, as `bbox_visib` frames test crops).
+    #[serde(skip_serializing_if = "FramingConfig::is_whole")]
+    pub framing: FramingConfig,
+}
+
+/// The config-file form of [`dpod_synth::CropFraming`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FramingConfig {
+    #[default]
+    Whole,
+    Visible,
+}
+
+impl FramingConfig {
+    pub(crate) fn is_whole(&self) -> bool {
+        *self == FramingConfig::Whole
+    }
+
+    pub fn framing(self) -> dpod_synth::CropFraming {
+        match self {
+            FramingConfig::Whole => dpod_synth::CropFraming::Whole,
+            FramingConfig::Visible => dpod_synth::CropFraming::Visible,
+        }
+    }
 }
 
 fn is_default_mesh_tolerance(t: &f64) -> bool {
@@ -98,6 +124,7 @@ impl Default for SamplerConfig {
             max_occlusion: 0.6,
             rotations: RotationConfig::Uniform,
             mesh_tolerance: dpod_synth::DEFAULT_CROP_MESH_TOLERANCE,
+            framing: FramingConfig::Whole,
         }
     }
 }
@@ -419,6 +446,20 @@ mod tests {
             roll: 0.0,
         };
         assert!(c.validate().unwrap_err().contains("sampler.rotations"));
+    }
+
+    #[test]
+    fn visible_framing_parses_and_the_default_is_not_written() {
+        let mut c = cfg();
+        // Configs of earlier builds (no "framing") keep their serialisation.
+        assert!(!serde_json::to_string(&c).unwrap().contains("framing"));
+        c.sampler.framing = FramingConfig::Visible;
+        let json = serde_json::to_string(&c).unwrap();
+        assert!(json.contains(r#""framing":"visible""#), "{json}");
+        let back: TrainConfig = serde_json::from_str(&json).unwrap();
+        assert_eq!(back.sampler.framing, FramingConfig::Visible);
+        let bad = json.replace(r#""framing":"visible""#, r#""framing":"tight""#);
+        assert!(serde_json::from_str::<TrainConfig>(&bad).is_err());
     }
 
     #[test]

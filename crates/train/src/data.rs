@@ -80,6 +80,7 @@ pub fn sampler_config(cfg: &TrainConfig) -> CropSamplerConfig {
         targets: vec![0],
         rotations: s.rotations.prior(),
         mesh_tolerance: s.mesh_tolerance,
+        framing: s.framing.framing(),
         ..Default::default()
     }
 }
