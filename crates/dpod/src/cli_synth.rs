@@ -457,6 +457,17 @@ pub struct SynthCropsArgs {
         allow_negative_numbers = true
     )]
     roll: f64,
+    /// The box the crops are squared around, as `sampler.framing` of a training config: the
+    /// target's whole projected box, or the box of its visible pixels after occlusion.
+    #[arg(long, value_enum, default_value = "whole")]
+    framing: Framing,
+}
+
+/// `--framing` of `dpod synth-crops`.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum Framing {
+    Whole,
+    Visible,
 }
 
 /// Checks every option of `dpod synth-crops` (nothing is written).
@@ -503,7 +514,8 @@ fn check_synth_crops_args(args: &SynthCropsArgs) -> Result<dpod::synth_crops::Mo
 /// Dumps CENet training crops as PNGs so a person can inspect them.
 pub fn run_synth_crops(args: &SynthCropsArgs) -> Result<()> {
     use dpod::synth_crops::{
-        Backgrounds, CropSampler, CropSamplerConfig, Modality, RotationPrior, SynthModel,
+        Backgrounds, CropFraming, CropSampler, CropSamplerConfig, Modality, RotationPrior,
+        SynthModel,
     };
     let modality = check_synth_crops_args(args)?;
     let rotations = match &args.elevation {
@@ -543,6 +555,10 @@ pub fn run_synth_crops(args: &SynthCropsArgs) -> Result<()> {
         size: s,
         modality,
         rotations,
+        framing: match args.framing {
+            Framing::Whole => CropFraming::Whole,
+            Framing::Visible => CropFraming::Visible,
+        },
         ..Default::default()
     };
     let mut sampler = CropSampler::new(ctx, models, backgrounds, cfg)?;

@@ -238,6 +238,7 @@ fn synth_crops_refuses_bad_ranges() {
             &["--size must be in 16..=1024 pixels, not 8"],
         ),
         (&["--size", "5000"], &["--size", "not 5000"]),
+        (&["--framing", "tight"], &["--framing", "tight"]),
     ];
     for (extra, needles) in cases {
         let mut args = vec!["synth-crops", "--models", s(&models), "--out", s(&out)];
