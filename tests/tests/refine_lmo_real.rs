@@ -11,9 +11,13 @@
 //! beside two trainings. Without `RefineConfig::keep_initial_below` (and the eggbox's stage 3)
 //! the glue's pose in one view followed the other view's estimate 145 mm away, which explains
 //! that view's predictions 5× worse than its own estimate, and the AR fell, 0.2425 -> 0.2392.
-//! With the driller's stage-4 weights it falls again, 0.2617 -> 0.2542 (the driller's AR_MSPD
-//! 0.412 -> 0.312 in two sets), so the test is ignored until the refiner keeps such poses;
-//! `cargo test -p dpod-tests --test refine_lmo_real -- --ignored` runs it.
+//! With the driller's stage-4 weights it fell, 0.2617 -> 0.2542 (the driller's AR_MSPD
+//! 0.412 -> 0.312 in two sets), and the test was ignored. With today's networks (the can and
+//! the eggbox after stage 5, the cat after stage 4) it rises, 0.3025 -> 0.3067 (103 s on the
+//! 2-core machine): the can, whose ground-truth poses give the cameras, gains (AR_MSSD
+//! 0.438 -> 0.537, AR_MSPD 0.512 -> 0.650) more than the driller (AR_MSPD 0.412 -> 0.312, the
+//! same two sets) and the cat (AR_MSSD 0.138 -> 0.100) lose. The driller's loss is the
+//! refiner following that view pair's predictions, still open in issue 17.
 use std::collections::BTreeSet;
 use std::path::PathBuf;
 
@@ -59,7 +63,6 @@ fn evaluate(
 }
 
 #[test]
-#[ignore = "with the driller's stage-4 weights the refined AR falls, 0.2617 -> 0.2542 (issue 17)"]
 fn two_view_refinement_keeps_or_raises_the_real_images_ar() {
     let Some(data) = data_dir() else {
         return;
