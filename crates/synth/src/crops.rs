@@ -169,21 +169,14 @@ fn jittered(bbox: [f64; 4], jitter: [f64; 4]) -> [f64; 4] {
     ]
 }
 
-/// The image-space box `[x, y, w, h]` of the pixels of `crop` where `mask` holds (pixel
-/// squares, so one pixel is a box of the crop's scale); `None` for an empty mask.
-fn mask_box(mask: impl Iterator<Item = bool>, crop: &CropTransform) -> Option<[f64; 4]> {
-    let s = crop.size;
-    let (mut lo, mut hi) = ([usize::MAX; 2], [0usize; 2]);
-    for (p, _) in mask.enumerate().filter(|(_, m)| *m) {
-        let (x, y) = (p % s, p / s);
-        lo = [lo[0].min(x), lo[1].min(y)];
-        hi = [hi[0].max(x + 1), hi[1].max(y + 1)];
-    }
-    (lo[0] != usize::MAX).then(|| {
-        let a = crop.to_image(DVec2::new(lo[0] as f64, lo[1] as f64));
-        let b = crop.to_image(DVec2::new(hi[0] as f64, hi[1] as f64));
-        [a.x, a.y, b.x - a.x, b.y - a.y]
-    })
+/// The image-space box `[x, y, w, h]` covered by the pixel squares of a box of `crop`'s
+/// pixels given as [`dpod_render::InstanceStats::bbox_visib`] gives it (`w`, `h`: last minus
+/// first pixel).
+fn crop_pixels_to_image(bbox: [i32; 4], crop: &CropTransform) -> [f64; 4] {
+    let [x, y, w, h] = bbox.map(f64::from);
+    let a = crop.to_image(DVec2::new(x, y));
+    let b = crop.to_image(DVec2::new(x + w + 1.0, y + h + 1.0));
+    [a.x, a.y, b.x - a.x, b.y - a.y]
 }
 
 fn tight_box(mesh: &Mesh, pose: &Pose, k: &Intrinsics) -> [f64; 4] {
@@ -424,12 +417,13 @@ impl CropSampler {
             if plan.view.instances.len() < 2 {
                 continue;
             }
-            let visible = images[i].instance.iter().map(|&v| v == 0);
-            // The occlusion check keeps some of the target visible; an empty mask (a target
+            let stats = images[i].instance_stats(0);
+            // The occlusion check keeps some of the target visible; no visible pixel (a target
             // outside its own crop) keeps the whole-box crop.
-            let Some(bbox) = mask_box(visible, &plan.crop) else {
+            if stats.px_count_visib == 0 {
                 continue;
-            };
+            }
+            let bbox = crop_pixels_to_image(stats.bbox_visib, &plan.crop);
             let crop = CropTransform::square(&jittered(bbox, plan.jitter), cfg.size as usize, 1.0)
                 .expect("a finite box of positive size");
             let (fx, fy, cx, cy) = crop.crop_intrinsics(k.fx, k.fy, k.cx, k.cy);
