@@ -421,12 +421,21 @@ const CROP_SIZES: (u32, u32) = (16, 1024);
 #[derive(clap::Args)]
 #[command(
     after_help = "Example:\n  dpod synth-crops --models assets/demo/models --out /tmp/crops --count 16\n  \
-    dpod synth-crops --models assets/demo/models --out /tmp/crops --elevation 0 90 --roll 30"
+    dpod synth-crops --models assets/demo/models --out /tmp/crops --elevation 0 90 --roll 30\n  \
+    dpod synth-crops --config assets/lmo/cenet/obj_000009/stage3.json --out /tmp/crops"
 )]
 pub struct SynthCropsArgs {
     /// Folder with obj_NNNNNN.ply models (and models_info.json).
-    #[arg(long)]
-    models: PathBuf,
+    #[arg(long, required_unless_present = "config")]
+    models: Option<PathBuf>,
+    /// A CENet training config: the crops its run trains on (its object, occluders,
+    /// backgrounds, crop size, modality and every `sampler` setting), instead of the options
+    /// that describe them here.
+    #[arg(
+        long,
+        conflicts_with_all = ["models", "backgrounds", "modality", "size", "elevation", "framing"]
+    )]
+    config: Option<PathBuf>,
     /// Output folder: NNNNNN_input.png, NNNNNN_mask.png, NNNNNN_nocs.png per sample.
     #[arg(long)]
     out: PathBuf,
@@ -501,7 +510,9 @@ fn check_synth_crops_args(args: &SynthCropsArgs) -> Result<dpod::synth_crops::Mo
         }
         check_angle("--roll", args.roll, false, 180.0)?;
     }
-    check_models("--models", &args.models, &[])?;
+    if let Some(m) = &args.models {
+        check_models("--models", m, &[])?;
+    }
     if let Some(b) = &args.backgrounds {
         check_backgrounds("--backgrounds", b)?;
     }
@@ -513,55 +524,35 @@ fn check_synth_crops_args(args: &SynthCropsArgs) -> Result<dpod::synth_crops::Mo
 
 /// Dumps CENet training crops as PNGs so a person can inspect them.
 pub fn run_synth_crops(args: &SynthCropsArgs) -> Result<()> {
-    use dpod::synth_crops::{
-        Backgrounds, CropFraming, CropSampler, CropSamplerConfig, Modality, RotationPrior,
-        SynthModel,
-    };
+    use dpod::synth_crops::Modality;
     let modality = check_synth_crops_args(args)?;
-    let rotations = match &args.elevation {
-        Some(e) => RotationPrior::ViewSphere {
-            elevation: (e[0], e[1]),
-            roll: args.roll,
-        },
-        None => RotationPrior::Uniform,
-    };
-    rotations.validate().map_err(anyhow::Error::msg)?;
-    dpod::outputs::prepare_dir("--out", &args.out)?;
-    let (meshes, infos) = load_model_folder(&args.models, &[])?;
-    let mut models = Vec::new();
-    for (id, mesh) in meshes {
-        let info = &infos[&id];
-        let cont = info.continuous_symmetry_pairs();
-        models.push(SynthModel {
-            mesh,
-            frame: dpod::render::NocsFrame {
-                min: info.min,
-                size: info.size.map(|s| if s > 0.0 { s } else { 1.0 }),
-            },
-            symmetries: dpod::geometry::Symmetries::from_bop(&info.symmetries_discrete, &cont)
-                .with_context(|| format!("symmetries of object {id}"))?,
-        });
-    }
-    let backgrounds = match &args.backgrounds {
-        Some(dir) => Backgrounds::from_dir(dir)?,
-        None => Backgrounds::procedural(),
-    };
+    let train_config = args
+        .config
+        .as_deref()
+        .map(dpod_train::TrainConfig::load)
+        .transpose()?;
     let ctx = dpod::gpu::GpuContext::shared()?;
+    let (mut sampler, s, modality) = match &train_config {
+        Some(cfg) => {
+            let models = dpod_train::run_models(cfg)?;
+            dpod::outputs::prepare_dir("--out", &args.out)?;
+            let size = cfg.network.input_size as u32;
+            let modality = dpod_train::sampler_config(cfg).modality;
+            (
+                dpod_train::run_sampler(ctx.clone(), cfg, models)?,
+                size,
+                modality,
+            )
+        }
+        None => (
+            option_sampler(ctx.clone(), args, modality)?,
+            args.size,
+            modality,
+        ),
+    };
     // Batches whose NOCS images (16 bytes a pixel) fit the device's storage-binding limit.
-    let s = args.size;
     let limit = ctx.limits.max_storage_buffer_binding_size as usize;
     let batch = (limit / (16 * (s * s) as usize)).clamp(1, 32);
-    let cfg = CropSamplerConfig {
-        size: s,
-        modality,
-        rotations,
-        framing: match args.framing {
-            Framing::Whole => CropFraming::Whole,
-            Framing::Visible => CropFraming::Visible,
-        },
-        ..Default::default()
-    };
-    let mut sampler = CropSampler::new(ctx, models, backgrounds, cfg)?;
     let mut done = 0;
     while done < args.count {
         let n = (args.count - done).min(batch);
@@ -599,4 +590,58 @@ pub fn run_synth_crops(args: &SynthCropsArgs) -> Result<()> {
     eprintln!();
     println!("wrote {} samples to {}", args.count, args.out.display());
     Ok(())
+}
+
+/// The crop sampler the options of `dpod synth-crops` describe (without `--config`).
+fn option_sampler(
+    ctx: std::sync::Arc<dpod::gpu::GpuContext>,
+    args: &SynthCropsArgs,
+    modality: dpod::synth_crops::Modality,
+) -> Result<dpod::synth_crops::CropSampler> {
+    use dpod::synth_crops::{
+        Backgrounds, CropFraming, CropSampler, CropSamplerConfig, RotationPrior, SynthModel,
+    };
+    let models_dir = args
+        .models
+        .as_ref()
+        .context("--models or --config is required")?;
+    let rotations = match &args.elevation {
+        Some(e) => RotationPrior::ViewSphere {
+            elevation: (e[0], e[1]),
+            roll: args.roll,
+        },
+        None => RotationPrior::Uniform,
+    };
+    rotations.validate().map_err(anyhow::Error::msg)?;
+    dpod::outputs::prepare_dir("--out", &args.out)?;
+    let (meshes, infos) = load_model_folder(models_dir, &[])?;
+    let mut models = Vec::new();
+    for (id, mesh) in meshes {
+        let info = &infos[&id];
+        let cont = info.continuous_symmetry_pairs();
+        models.push(SynthModel {
+            mesh,
+            frame: dpod::render::NocsFrame {
+                min: info.min,
+                size: info.size.map(|s| if s > 0.0 { s } else { 1.0 }),
+            },
+            symmetries: dpod::geometry::Symmetries::from_bop(&info.symmetries_discrete, &cont)
+                .with_context(|| format!("symmetries of object {id}"))?,
+        });
+    }
+    let backgrounds = match &args.backgrounds {
+        Some(dir) => Backgrounds::from_dir(dir)?,
+        None => Backgrounds::procedural(),
+    };
+    let cfg = CropSamplerConfig {
+        size: args.size,
+        modality,
+        rotations,
+        framing: match args.framing {
+            Framing::Whole => CropFraming::Whole,
+            Framing::Visible => CropFraming::Visible,
+        },
+        ..Default::default()
+    };
+    Ok(CropSampler::new(ctx, models, backgrounds, cfg)?)
 }

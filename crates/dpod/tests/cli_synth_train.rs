@@ -1,7 +1,8 @@
 //! `dpod synth`, `synth-crops`, `demo`, `demo-object`, `train` and `convert-weights` with
 //! hostile arguments: each is refused with a non-zero exit, no panic, an error naming the
 //! option and the value, and nothing written or clobbered. Every refusal comes before any GPU
-//! work (milliseconds); one case synthesizes three tiny images to check `--overwrite`.
+//! work (milliseconds); one case synthesizes three tiny images to check `--overwrite`, one
+//! dumps three crops of a training config.
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -246,6 +247,62 @@ fn synth_crops_refuses_bad_ranges() {
         refused(&args, needles);
         assert!(!out.exists(), "{extra:?} created --out");
     }
+}
+
+/// Width and height of a PNG file (its IHDR chunk).
+fn png_size(path: &Path) -> (u32, u32) {
+    let b = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let be = |i: usize| u32::from_be_bytes(b[i..i + 4].try_into().unwrap());
+    (be(16), be(20))
+}
+
+#[test]
+fn synth_crops_dumps_the_crops_of_a_training_config() {
+    let mut cfg: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(demo_train_config()).unwrap()).unwrap();
+    cfg["models"] = serde_json::json!(s(&demo_models()));
+    cfg["network"]["input_size"] = serde_json::json!(32);
+    cfg["sampler"]["camera_resolution"] = serde_json::json!(true);
+    cfg["sampler"]["photometric"] = serde_json::json!({ "white_balance": 0.1 });
+    let dir = tmp("crops-config");
+    std::fs::create_dir_all(&dir).unwrap();
+    let config = dir.join("train.json");
+    std::fs::write(&config, cfg.to_string()).unwrap();
+    let out = dir.join("crops");
+    // Options that the config already decides are refused with it.
+    for extra in [["--models", s(&demo_models())], ["--size", "64"]] {
+        let mut args = vec!["synth-crops", "--config", s(&config), "--out", s(&out)];
+        args.extend_from_slice(&extra);
+        refused(&args, &[extra[0], "--config"]);
+        assert!(!out.exists());
+    }
+    // A bad sampler setting names the file and the field, and writes nothing.
+    let mut bad = cfg.clone();
+    bad["sampler"]["photometric"]["blur"] = serde_json::json!(3.0);
+    let bad_config = dir.join("bad.json");
+    std::fs::write(&bad_config, bad.to_string()).unwrap();
+    refused(
+        &["synth-crops", "--config", s(&bad_config), "--out", s(&out)],
+        &["bad.json", "sampler.photometric.blur"],
+    );
+    assert!(!out.exists());
+    succeeded(&[
+        "synth-crops",
+        "--config",
+        s(&config),
+        "--out",
+        s(&out),
+        "--count",
+        "3",
+    ]);
+    for k in 0..3 {
+        for part in ["input", "mask", "nocs"] {
+            let png = out.join(format!("{k:06}_{part}.png"));
+            assert_eq!(png_size(&png), (32, 32), "{}", png.display());
+        }
+    }
+    assert!(!out.join("000003_input.png").exists());
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]

@@ -1,9 +1,12 @@
 //! Photometric augmentation of rendered crops (paper, "RGB Data Preparation": the colour
-//! augmentations of the backbone): brightness, contrast, saturation, hue, Gaussian noise, blur.
+//! augmentations of the backbone): white balance, brightness, contrast, saturation, hue,
+//! Gaussian noise, blur.
 use rand::Rng;
 
-/// Ranges of the photometric augmentation.
-#[derive(Clone, Copy, Debug)]
+/// Ranges of the photometric augmentation (the `sampler.photometric` of a training config:
+/// every field optional, defaults as [`Photometric::default`]).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct Photometric {
     /// Added brightness, ± this (0..1 scale).
     pub brightness: f32,
@@ -17,6 +20,9 @@ pub struct Photometric {
     pub noise: f32,
     /// Probability of a 3×3 box blur.
     pub blur: f64,
+    /// White balance: each channel is scaled by its own factor in 1 ± this (0 draws nothing,
+    /// so a stream of samples without it is unchanged).
+    pub white_balance: f32,
 }
 
 impl Default for Photometric {
@@ -28,7 +34,50 @@ impl Default for Photometric {
             hue: 0.04,
             noise: 0.03,
             blur: 0.3,
+            white_balance: 0.0,
         }
+    }
+}
+
+impl Photometric {
+    /// No augmentation: the image is left as it is.
+    pub const NONE: Self = Self {
+        brightness: 0.0,
+        contrast: 0.0,
+        saturation: 0.0,
+        hue: 0.0,
+        noise: 0.0,
+        blur: 0.0,
+        white_balance: 0.0,
+    };
+
+    /// Every range finite and non-negative, `blur` a probability; the error names the field.
+    pub fn validate(&self) -> Result<(), String> {
+        for (name, v) in [
+            ("brightness", self.brightness),
+            ("contrast", self.contrast),
+            ("saturation", self.saturation),
+            ("hue", self.hue),
+            ("noise", self.noise),
+            ("white_balance", self.white_balance),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(format!("{name} must be finite and >= 0, not {v}"));
+            }
+        }
+        if !(0.0..=1.0).contains(&self.blur) {
+            return Err(format!(
+                "blur must be a probability in [0, 1], not {}",
+                self.blur
+            ));
+        }
+        if self.contrast > 1.0 || self.saturation > 1.0 || self.white_balance > 1.0 {
+            return Err(format!(
+                "contrast {}, saturation {} and white_balance {} must be at most 1 (factors 1 ± x stay >= 0)",
+                self.contrast, self.saturation, self.white_balance
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -46,6 +95,11 @@ pub fn photometric(rgb: &mut [u8], w: usize, h: usize, p: &Photometric, rng: &mu
     let s = 1.0 + rng.random_range(-p.saturation..=p.saturation);
     let hue = rng.random_range(-p.hue..=p.hue) * std::f32::consts::TAU;
     let sigma = rng.random_range(0.0..=p.noise);
+    let gain: [f32; 3] = if p.white_balance > 0.0 {
+        std::array::from_fn(|_| 1.0 + rng.random_range(-p.white_balance..=p.white_balance))
+    } else {
+        [1.0; 3]
+    };
     // Hue rotation about the grey axis (a rotation in RGB space).
     let (cos, sin) = (hue.cos(), hue.sin());
     let k = (1.0 - cos) / 3.0;
@@ -59,9 +113,9 @@ pub fn photometric(rgb: &mut [u8], w: usize, h: usize, p: &Photometric, rng: &mu
         .chunks_exact(3)
         .map(|v| {
             [
-                v[0] as f32 / 255.0,
-                v[1] as f32 / 255.0,
-                v[2] as f32 / 255.0,
+                gain[0] * v[0] as f32 / 255.0,
+                gain[1] * v[1] as f32 / 255.0,
+                gain[2] * v[2] as f32 / 255.0,
             ]
         })
         .collect();
@@ -100,6 +154,57 @@ pub fn photometric(rgb: &mut [u8], w: usize, h: usize, p: &Photometric, rng: &mu
     }
 }
 
+/// A square `s × s` RGB crop whose pixels are `scale` camera pixels wide (`scale < 1`: the
+/// target is smaller in the camera image than the crop), brought to the detail a crop cut
+/// from the camera image has: area-averaged onto the camera's coarser grid of
+/// `round(s · scale)` pixels a side, then bilinearly upsampled back, as `crop_rgb` resamples
+/// a real image. `scale >= 1` leaves the crop alone.
+pub fn camera_resolution(rgb: &mut [u8], s: usize, scale: f64) {
+    assert_eq!(rgb.len(), s * s * 3, "an s × s RGB crop");
+    if scale.is_nan() || scale >= 1.0 || s == 0 {
+        return;
+    }
+    let m = ((s as f64 * scale).round() as usize).clamp(1, s);
+    if m == s {
+        return;
+    }
+    // Area average: crop pixel (x, y) lies in coarse pixel (x·m/s, y·m/s).
+    let mut sum = vec![[0.0f32; 3]; m * m];
+    let mut count = vec![0.0f32; m * m];
+    for y in 0..s {
+        for x in 0..s {
+            let q = (y * m / s) * m + x * m / s;
+            for c in 0..3 {
+                sum[q][c] += rgb[(y * s + x) * 3 + c] as f32;
+            }
+            count[q] += 1.0;
+        }
+    }
+    let coarse: Vec<[f32; 3]> = sum
+        .iter()
+        .zip(&count)
+        .map(|(v, &n)| v.map(|a| a / n))
+        .collect();
+    // Bilinear upsampling, pixel centres aligned, edges clamped.
+    let at = |u: usize| {
+        let t = ((u as f64 + 0.5) * m as f64 / s as f64 - 0.5).clamp(0.0, (m - 1) as f64);
+        let i = (t.floor() as usize).min(m - 1);
+        (i, (i + 1).min(m - 1), (t - i as f64) as f32)
+    };
+    for y in 0..s {
+        let (y0, y1, fy) = at(y);
+        for x in 0..s {
+            let (x0, x1, fx) = at(x);
+            for c in 0..3 {
+                let v = (1.0 - fy)
+                    * ((1.0 - fx) * coarse[y0 * m + x0][c] + fx * coarse[y0 * m + x1][c])
+                    + fy * ((1.0 - fx) * coarse[y1 * m + x0][c] + fx * coarse[y1 * m + x1][c]);
+                rgb[(y * s + x) * 3 + c] = v.round().clamp(0.0, 255.0) as u8;
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -110,15 +215,7 @@ mod tests {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         let orig: Vec<u8> = (0..5 * 4 * 3).map(|i| (i * 37 % 256) as u8).collect();
         let mut img = orig.clone();
-        let none = Photometric {
-            brightness: 0.0,
-            contrast: 0.0,
-            saturation: 0.0,
-            hue: 0.0,
-            noise: 0.0,
-            blur: 0.0,
-        };
-        photometric(&mut img, 5, 4, &none, &mut rng);
+        photometric(&mut img, 5, 4, &Photometric::NONE, &mut rng);
         assert_eq!(img, orig);
         // Defaults change it, deterministically per seed.
         let (mut a, mut b) = (orig.clone(), orig.clone());
@@ -138,5 +235,84 @@ mod tests {
         );
         assert_eq!(a, b);
         assert_ne!(a, orig);
+    }
+
+    #[test]
+    fn white_balance_scales_each_channel_by_one_factor() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let orig: Vec<u8> = (0..7 * 5 * 3).map(|i| (40 + i * 13 % 160) as u8).collect();
+        let wb = Photometric {
+            white_balance: 0.2,
+            ..Photometric::NONE
+        };
+        let mut img = orig.clone();
+        photometric(&mut img, 7, 5, &wb, &mut rng);
+        assert_ne!(img, orig);
+        let mut gains = Vec::new();
+        for c in 0..3 {
+            let channel = |im: &[u8]| (0..35).map(|p| im[p * 3 + c] as f64).collect::<Vec<_>>();
+            let (a, b) = (channel(&orig), channel(&img));
+            let gain = b.iter().sum::<f64>() / a.iter().sum::<f64>();
+            assert!((0.8 - 0.01..=1.2 + 0.01).contains(&gain), "gain {gain}");
+            gains.push(gain);
+            // One factor per channel: every pixel is the gain times the original, rounded.
+            for (p, (x, y)) in a.iter().zip(&b).enumerate() {
+                assert!(
+                    (gain * x - y).abs() <= 1.0,
+                    "channel {c}, pixel {p}: {x} -> {y}, gain {gain}"
+                );
+            }
+        }
+        // Each channel its own factor (not one brightness gain for all).
+        assert!(
+            gains.iter().any(|g| (g - gains[0]).abs() > 0.01),
+            "{gains:?}"
+        );
+        assert!(wb.validate().is_ok());
+        let bad = Photometric {
+            white_balance: 1.5,
+            ..wb
+        };
+        assert!(bad.validate().unwrap_err().contains("white_balance"));
+        let bad = Photometric { blur: 1.5, ..wb };
+        assert!(bad.validate().unwrap_err().contains("blur"));
+        let bad = Photometric {
+            noise: f32::NAN,
+            ..wb
+        };
+        assert!(bad.validate().unwrap_err().contains("noise"));
+    }
+
+    #[test]
+    fn camera_resolution_keeps_coarse_detail_and_removes_fine_detail() {
+        let s = 32;
+        // A checkerboard of single pixels (detail finer than any coarser grid) ...
+        let fine: Vec<u8> = (0..s * s)
+            .flat_map(|p| [if (p % s + p / s) % 2 == 0 { 200u8 } else { 40 }; 3])
+            .collect();
+        let mut img = fine.clone();
+        camera_resolution(&mut img, s, 0.5);
+        // ... averages to its mean grey.
+        for v in &img {
+            assert!((110..=130).contains(v), "{v}");
+        }
+        // A left/right split (coarse detail) stays: far from the edge unchanged.
+        let split: Vec<u8> = (0..s * s)
+            .flat_map(|p| [if p % s < s / 2 { 200u8 } else { 40 }; 3])
+            .collect();
+        let mut img = split.clone();
+        camera_resolution(&mut img, s, 0.5);
+        for y in 0..s {
+            for x in (0..s / 2 - 3).chain(s / 2 + 3..s) {
+                assert_eq!(img[(y * s + x) * 3], split[(y * s + x) * 3], "({x}, {y})");
+            }
+        }
+        // A constant image stays, and scale >= 1 changes nothing.
+        let mut flat = vec![77u8; s * s * 3];
+        camera_resolution(&mut flat, s, 0.3);
+        assert!(flat.iter().all(|&v| v == 77));
+        let mut img = fine.clone();
+        camera_resolution(&mut img, s, 1.0);
+        assert_eq!(img, fine);
     }
 }

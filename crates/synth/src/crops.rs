@@ -19,7 +19,10 @@ use dpod_render::{
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::{photometric, random_rotation, Backgrounds, Photometric, RotationPrior, SynthError};
+use crate::{
+    camera_resolution, photometric, random_rotation, Backgrounds, Photometric, RotationPrior,
+    SynthError,
+};
 
 /// Input modality of the crops.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -67,6 +70,10 @@ pub struct CropSamplerConfig {
     pub mesh_tolerance: f64,
     /// Which box of the target the (jittered) crop is squared around.
     pub framing: CropFraming,
+    /// Crops of targets smaller in the camera image than the crop are brought to the camera's
+    /// resolution ([`camera_resolution`]), as a crop cut from a camera image is; otherwise
+    /// they are rendered with the crop's detail.
+    pub camera_resolution: bool,
 }
 
 /// The box a training crop is framed around before the jitter.
@@ -110,6 +117,7 @@ impl Default for CropSamplerConfig {
             rotations: RotationPrior::Uniform,
             mesh_tolerance: 0.0,
             framing: CropFraming::Whole,
+            camera_resolution: false,
         }
     }
 }
@@ -296,6 +304,10 @@ impl CropSampler {
             }
         }
         config.rotations.validate().map_err(SynthError::Config)?;
+        config
+            .photometric
+            .validate()
+            .map_err(|e| SynthError::Config(format!("photometric: {e}")))?;
         let tol = config.mesh_tolerance;
         if !(tol.is_finite() && (0.0..1.0).contains(&tol)) {
             return Err(SynthError::Config(format!(
@@ -506,6 +518,9 @@ impl CropSampler {
                 if image.instance[p] != NO_HIT {
                     rgb[p * 3..p * 3 + 3].copy_from_slice(&image.rgb[p]);
                 }
+            }
+            if cfg.camera_resolution {
+                camera_resolution(&mut rgb, s, plan.crop.scale);
             }
             photometric(&mut rgb, s, s, &cfg.photometric, rng);
             let (input, channels) = match cfg.modality {

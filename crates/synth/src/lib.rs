@@ -8,7 +8,7 @@ mod crops;
 mod rotation;
 mod scenes;
 
-pub use augment::{photometric, Photometric};
+pub use augment::{camera_resolution, photometric, Photometric};
 pub use backgrounds::{list_images, photo_background, procedural_background, Backgrounds};
 pub use crops::{
     CropFraming, CropSample, CropSampler, CropSamplerConfig, Modality, SynthModel,

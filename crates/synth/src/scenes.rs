@@ -95,6 +95,9 @@ impl SceneSampler {
             )));
         }
         c.rotations.validate().map_err(SynthError::Config)?;
+        c.photometric
+            .validate()
+            .map_err(|e| SynthError::Config(format!("photometric: {e}")))?;
         let refs: Vec<&Mesh> = models.iter().map(|m| &m.mesh).collect();
         let store = MeshStore::new(&ctx, &refs)?;
         Ok(Self {

@@ -230,3 +230,62 @@ fn sampler_ranges_that_would_panic_are_refused() {
         assert!(err.contains(key), "{key}: {err}");
     }
 }
+
+#[test]
+fn camera_resolution_and_white_balance_change_only_the_pixels() {
+    let ctx = dpod_gpu::GpuContext::shared().expect("a GPU adapter (lavapipe in CI) is required");
+    let make = |distance: (f64, f64), camera_resolution: bool, white_balance: f32| {
+        let mut cfg = CropSamplerConfig {
+            size: 64,
+            distance,
+            camera_resolution,
+            ..Default::default()
+        };
+        cfg.photometric.white_balance = white_balance;
+        CropSampler::new(
+            ctx.clone(),
+            vec![model(), model()],
+            Backgrounds::procedural(),
+            cfg,
+        )
+        .unwrap()
+    };
+    // Far away the demo object spans fewer camera pixels than the crop has (scale < 1).
+    let far = (1500.0, 2000.0);
+    let plain = make(far, false, 0.0).sample(5, 0, 6).unwrap();
+    let coarse = make(far, true, 0.0).sample(5, 0, 6).unwrap();
+    let tinted = make(far, false, 0.15).sample(5, 0, 6).unwrap();
+    for (i, ((a, b), c)) in plain.iter().zip(&coarse).zip(&tinted).enumerate() {
+        assert!(a.crop.scale < 1.0, "sample {i}: scale {}", a.crop.scale);
+        for other in [b, c] {
+            // The same scene and targets: pose, crop, mask and NOCS.
+            assert_eq!((a.pose, a.crop), (other.pose, other.crop), "sample {i}");
+            assert_eq!((&a.mask, &a.nocs), (&other.mask, &other.nocs), "sample {i}");
+            assert_ne!(a.rgb, other.rgb, "sample {i}: the pixels did not change");
+        }
+        // Coarser detail: less energy in neighbouring-pixel differences.
+        let grad = |rgb: &[u8]| -> f64 {
+            (0..64 * 63)
+                .map(|p| {
+                    let (x, y) = (p % 63, p / 63);
+                    let q = (y * 64 + x) * 3;
+                    (rgb[q] as f64 - rgb[q + 3] as f64).abs()
+                })
+                .sum()
+        };
+        assert!(
+            grad(&b.rgb) < grad(&a.rgb),
+            "sample {i}: {} vs {}",
+            grad(&b.rgb),
+            grad(&a.rgb)
+        );
+    }
+    // Close by (scale > 1) the camera's detail is finer than the crop's: nothing changes.
+    let near = (300.0, 350.0);
+    let a = make(near, false, 0.0).sample(5, 0, 4).unwrap();
+    let b = make(near, true, 0.0).sample(5, 0, 4).unwrap();
+    for (i, (a, b)) in a.iter().zip(&b).enumerate() {
+        assert!(a.crop.scale >= 1.0, "sample {i}: scale {}", a.crop.scale);
+        assert_eq!(a, b, "sample {i}");
+    }
+}

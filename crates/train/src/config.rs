@@ -57,6 +57,16 @@ pub struct SamplerConfig {
     /// `"visible"` (the visible pixels' box after occlusion, as `bbox_visib` frames test crops).
     #[serde(skip_serializing_if = "FramingConfig::is_whole")]
     pub framing: FramingConfig,
+    /// The photometric augmentation's ranges (`dpod_synth::Photometric`: brightness, contrast,
+    /// saturation, hue, noise, blur, white_balance); each field optional, defaults as before
+    /// the field existed.
+    #[serde(skip_serializing_if = "is_default_photometric")]
+    pub photometric: dpod_synth::Photometric,
+    /// Crops of targets smaller in the camera image than the crop are brought to the camera's
+    /// resolution (area-averaged onto its pixel grid, then bilinearly upsampled, as a crop cut
+    /// from a camera image is). Default false.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub camera_resolution: bool,
 }
 
 /// The config-file form of [`dpod_synth::CropFraming`].
@@ -79,6 +89,10 @@ impl FramingConfig {
             FramingConfig::Visible => dpod_synth::CropFraming::Visible,
         }
     }
+}
+
+fn is_default_photometric(p: &dpod_synth::Photometric) -> bool {
+    *p == dpod_synth::Photometric::default()
 }
 
 fn is_default_mesh_tolerance(t: &f64) -> bool {
@@ -125,6 +139,8 @@ impl Default for SamplerConfig {
             rotations: RotationConfig::Uniform,
             mesh_tolerance: dpod_synth::DEFAULT_CROP_MESH_TOLERANCE,
             framing: FramingConfig::Whole,
+            photometric: dpod_synth::Photometric::default(),
+            camera_resolution: false,
         }
     }
 }
@@ -326,6 +342,9 @@ impl TrainConfig {
             .prior()
             .validate()
             .map_err(|e| format!("sampler.rotations: {e}"))?;
+        s.photometric
+            .validate()
+            .map_err(|e| format!("sampler.photometric.{e}"))?;
         if self.network.in_channels != 1 && self.network.in_channels != 3 {
             return Err(format!(
                 "network.in_channels {} must be 3 (RGB) or 1 (depth)",
@@ -460,6 +479,47 @@ mod tests {
         assert_eq!(back.sampler.framing, FramingConfig::Visible);
         let bad = json.replace(r#""framing":"visible""#, r#""framing":"tight""#);
         assert!(serde_json::from_str::<TrainConfig>(&bad).is_err());
+    }
+
+    #[test]
+    fn photometric_ranges_and_camera_resolution_parse_and_their_defaults_are_not_written() {
+        let mut c = cfg();
+        let json = serde_json::to_string(&c).unwrap();
+        assert!(!json.contains("photometric") && !json.contains("camera_resolution"));
+        // One field given: the others keep their defaults.
+        let partial = json.replace(
+            r#""sampler":{"#,
+            r#""sampler":{"photometric":{"white_balance":0.1},"camera_resolution":true,"#,
+        );
+        let back: TrainConfig = serde_json::from_str(&partial).unwrap();
+        assert!(back.sampler.camera_resolution);
+        assert_eq!(
+            back.sampler.photometric,
+            dpod_synth::Photometric {
+                white_balance: 0.1,
+                ..Default::default()
+            }
+        );
+        assert_eq!(
+            serde_json::from_str::<TrainConfig>(&serde_json::to_string(&back).unwrap()).unwrap(),
+            back
+        );
+        let typo = json.replace(
+            r#""sampler":{"#,
+            r#""sampler":{"photometric":{"whitebalance":0.1},"#,
+        );
+        assert!(serde_json::from_str::<TrainConfig>(&typo).is_err());
+        c.sampler.photometric.blur = 2.0;
+        assert!(c
+            .validate()
+            .unwrap_err()
+            .contains("sampler.photometric.blur"));
+        c.sampler.photometric.blur = 0.5;
+        c.sampler.photometric.noise = -0.1;
+        assert!(c
+            .validate()
+            .unwrap_err()
+            .contains("sampler.photometric.noise"));
     }
 
     #[test]

@@ -81,7 +81,8 @@ pub fn sampler_config(cfg: &TrainConfig) -> CropSamplerConfig {
         rotations: s.rotations.prior(),
         mesh_tolerance: s.mesh_tolerance,
         framing: s.framing.framing(),
-        ..Default::default()
+        photometric: s.photometric,
+        camera_resolution: s.camera_resolution,
     }
 }
 
