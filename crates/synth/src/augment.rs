@@ -71,11 +71,16 @@ impl Photometric {
                 self.blur
             ));
         }
-        if self.contrast > 1.0 || self.saturation > 1.0 || self.white_balance > 1.0 {
-            return Err(format!(
-                "contrast {}, saturation {} and white_balance {} must be at most 1 (factors 1 ± x stay >= 0)",
-                self.contrast, self.saturation, self.white_balance
-            ));
+        for (name, v) in [
+            ("contrast", self.contrast),
+            ("saturation", self.saturation),
+            ("white_balance", self.white_balance),
+        ] {
+            if v > 1.0 {
+                return Err(format!(
+                    "{name} must be at most 1 (its factors 1 ± {name} stay >= 0), not {v}"
+                ));
+            }
         }
         Ok(())
     }
