@@ -15,19 +15,19 @@ use dpod_data::{BopDataset, Scene};
 use dpod_eval::{EvalConfig, EvalModels};
 use dpod_tests::{data_dir, gpu};
 
-/// Measured with ground-truth boxes (383 crops, 379 poses, 365 targets; the can and the
-/// eggbox after stage 5, the cat and the driller after stage 4, the others after stage 3, the
-/// shipped bf16 weights): AR_MSSD 0.132, AR_MSPD 0.453, AR (MSSD + MSPD) 0.292, ADD(-S) 0.079;
-/// mean mask IoU 0.691 against 0.592 for the box as the mask; median correspondence error
-/// 29.6 mm against 49.2 mm for the model centre as every prediction (0.60 of it). After stage 3
-/// everywhere: AR 0.233, 0.71 of the centre's error.
+/// Measured with ground-truth boxes (383 crops, 380 poses, 365 targets; the eggbox after
+/// stage 6, the can after stage 5, the cat and the driller after stage 4, the others after
+/// stage 3, the shipped bf16 weights): AR_MSSD 0.134, AR_MSPD 0.459, AR (MSSD + MSPD) 0.296,
+/// ADD(-S) 0.085; mean mask IoU 0.696 against 0.592 for the box as the mask; median
+/// correspondence error 29.5 mm against 49.2 mm for the model centre as every prediction (0.60
+/// of it). After stage 3 everywhere: AR 0.233, 0.71 of the centre's error.
 const GT_FLOORS: Floors = Floors {
     ar: 0.27,
     ar_mspd: 0.42,
     corr_over_centre: 0.64,
 };
 /// With the built-in detector's boxes (206 detections, 68 on an instance of their object):
-/// AR_MSPD 0.066, AR 0.0385 (0.037 after stage 3 everywhere), mean mask IoU 0.750 against
+/// AR_MSPD 0.066, AR 0.0382 (0.037 after stage 3 everywhere), mean mask IoU 0.751 against
 /// 0.495 for the box, median correspondence error 31.1 mm against the centre's 39.8 mm over
 /// the 66 crops that show their object (0.78 of it).
 const BUILTIN_FLOORS: Floors = Floors {

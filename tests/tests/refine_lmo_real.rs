@@ -16,7 +16,8 @@
 //! the eggbox after stage 5, the cat after stage 4) it rises, 0.3025 -> 0.3067 (103 s on the
 //! 2-core machine): the can, whose ground-truth poses give the cameras, gains (AR_MSSD
 //! 0.438 -> 0.537, AR_MSPD 0.512 -> 0.650) more than the driller (AR_MSPD 0.412 -> 0.312, the
-//! same two sets) and the cat (AR_MSSD 0.138 -> 0.100) lose. The driller's loss is the
+//! same two sets) and the cat (AR_MSSD 0.138 -> 0.100) lose. With the eggbox after stage 6:
+//! 0.2950 -> 0.2992 (104 s), the per-object changes as before. The driller's loss is the
 //! refiner following that view pair's predictions, still open in issue 17.
 use std::collections::BTreeSet;
 use std::path::PathBuf;
