@@ -534,15 +534,12 @@ pub fn run_synth_crops(args: &SynthCropsArgs) -> Result<()> {
     let ctx = dpod::gpu::GpuContext::shared()?;
     let (mut sampler, s, modality) = match &train_config {
         Some(cfg) => {
+            // Everything the config names is loaded before `--out` is touched.
             let models = dpod_train::run_models(cfg)?;
+            let sampler = dpod_train::run_sampler(ctx.clone(), cfg, models)?;
             dpod::outputs::prepare_dir("--out", &args.out)?;
-            let size = cfg.network.input_size as u32;
             let modality = dpod_train::sampler_config(cfg).modality;
-            (
-                dpod_train::run_sampler(ctx.clone(), cfg, models)?,
-                size,
-                modality,
-            )
+            (sampler, cfg.network.input_size as u32, modality)
         }
         None => (
             option_sampler(ctx.clone(), args, modality)?,

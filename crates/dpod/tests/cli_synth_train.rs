@@ -286,6 +286,15 @@ fn synth_crops_dumps_the_crops_of_a_training_config() {
         &["bad.json", "sampler.photometric.blur"],
     );
     assert!(!out.exists());
+    // A backgrounds folder that is not there fails before `--out` is made.
+    let mut bad = cfg.clone();
+    bad["backgrounds"] = serde_json::json!("/nonexistent-dpod-backgrounds");
+    std::fs::write(&bad_config, bad.to_string()).unwrap();
+    refused(
+        &["synth-crops", "--config", s(&bad_config), "--out", s(&out)],
+        &["/nonexistent-dpod-backgrounds"],
+    );
+    assert!(!out.exists());
     succeeded(&[
         "synth-crops",
         "--config",
