@@ -9,10 +9,10 @@ use dpod::detections::{detect_scene, score_detections, write_bop_detections};
 use dpod::estimate::BuiltinDetector;
 use dpod_tests::{data_dir, gpu};
 
-/// Overall recall at IoU 0.5 on the LM-O images, and mean IoU: measured 0.144 and 0.114 (383
-/// targets in 50 images).
-const RECALL_FLOOR: f64 = 0.1;
-const MEAN_IOU_FLOOR: f64 = 0.08;
+/// Overall recall at IoU 0.5 on the LM-O images, and mean IoU: measured 0.326 and 0.245 (383
+/// targets in 50 images; the earlier plain-backbone detector: 0.144 and 0.114).
+const RECALL_FLOOR: f64 = 0.28;
+const MEAN_IOU_FLOOR: f64 = 0.21;
 
 #[test]
 fn the_shipped_lmo_detector_finds_objects_in_real_images() {

@@ -8,6 +8,10 @@
 //! 30 mm. Prints the fractions with ADD-S < 0.1 d and < 0.05 d and the mean ADD-S before and
 //! after, and the time per object; the floors sit below the measured figures (README, "ICP on
 //! real depth").
+//!
+//! With `DPOD_ICP_STARTS=FILE` the test also writes every start, ground truth and result, with
+//! the models' ICP points, to FILE (JSON) for `tests/reference/open3d_icp_ycbv.py`, which runs
+//! Open3D's point-to-plane ICP from the same starts on the same scene points.
 use std::time::Instant;
 
 use dpod::data::BopDataset;
@@ -24,9 +28,21 @@ use rand::SeedableRng;
 const FLOORS_5_15: (f64, f64) = (0.95, 0.95);
 const FLOORS_10_30: (f64, f64) = (0.75, 0.75);
 
-/// ADD-S / diameter before and after ICP of every instance, from starts `deg`° and `mm` mm off,
-/// and the seconds ICP took in all.
-fn icp_from_perturbed_starts(deg: f64, mm: f64, seed: u64) -> Option<(Vec<(f64, f64)>, f64)> {
+/// What one setting's run did: ADD-S / diameter before and after ICP of every instance, the
+/// seconds ICP took in all, and per instance (as JSON) the start, the truth and the result.
+struct IcpRun {
+    errors: Vec<(f64, f64)>,
+    seconds: f64,
+    instances: Vec<serde_json::Value>,
+    models: serde_json::Map<String, serde_json::Value>,
+}
+
+fn pose_json(p: &Pose) -> serde_json::Value {
+    serde_json::json!({"R": p.r_row_major(), "t": p.t.to_array()})
+}
+
+/// ICP of every instance from starts `deg`° and `mm` mm off the ground truth.
+fn icp_from_perturbed_starts(deg: f64, mm: f64, seed: u64) -> Option<IcpRun> {
     let data = data_dir()?;
     let ctx = gpu();
     let dataset = BopDataset::open(data.join("ycbv")).unwrap();
@@ -35,6 +51,7 @@ fn icp_from_perturbed_starts(deg: f64, mm: f64, seed: u64) -> Option<(Vec<(f64, 
     let mut renderer = Renderer::new(ctx.clone());
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let (mut errors, mut seconds) = (Vec::new(), 0.0);
+    let (mut instances, mut models_json) = (Vec::new(), serde_json::Map::new());
     let mut icp_models = std::collections::BTreeMap::new();
     for im_id in scene.image_ids() {
         let view = gt_view(&models, &scene, im_id).unwrap();
@@ -72,7 +89,29 @@ fn icp_from_perturbed_starts(deg: f64, mm: f64, seed: u64) -> Option<(Vec<(f64, 
             let refined = dpod::icp_refine::refine_with_depth(model, &start, bbox, &depth, &camera)
                 .unwrap()
                 .unwrap_or(start);
-            seconds += t.elapsed().as_secs_f64();
+            let took = t.elapsed().as_secs_f64();
+            seconds += took;
+            models_json.entry(gt.obj_id.to_string()).or_insert_with(|| {
+                let xyz = |v: &[glam::DVec3]| v.iter().map(|p| p.to_array()).collect::<Vec<_>>();
+                serde_json::json!({
+                    "points": xyz(&model.points),
+                    "normals": xyz(&model.normals),
+                    "centre": model.centre.to_array(),
+                    "diameter": info.diameter,
+                })
+            });
+            instances.push(serde_json::json!({
+                "im_id": im_id,
+                "obj_id": gt.obj_id,
+                "depth": scene.depth_path(im_id).unwrap(),
+                "depth_scale": scene.depth_scale(im_id).unwrap(),
+                "camera": [k.fx, k.fy, k.cx, k.cy],
+                "bbox_visib": bbox,
+                "start": pose_json(&start),
+                "truth": pose_json(&truth),
+                "dpod": pose_json(&refined),
+                "dpod_s": took,
+            }));
             let before = adds(&start, &truth, &points).unwrap() / info.diameter;
             let after = adds(&refined, &truth, &points).unwrap() / info.diameter;
             eprintln!(
@@ -85,15 +124,28 @@ fn icp_from_perturbed_starts(deg: f64, mm: f64, seed: u64) -> Option<(Vec<(f64, 
             errors.push((before, after));
         }
     }
-    Some((errors, seconds))
+    Some(IcpRun {
+        errors,
+        seconds,
+        instances,
+        models: models_json,
+    })
 }
 
 #[test]
 fn icp_on_ycbv_sensor_depth_recovers_perturbed_poses() {
+    let mut dump = Vec::new();
     for (deg, mm, floors) in [(5.0, 15.0, FLOORS_5_15), (10.0, 30.0, FLOORS_10_30)] {
-        let Some((errors, seconds)) = icp_from_perturbed_starts(deg, mm, 17) else {
+        let Some(run) = icp_from_perturbed_starts(deg, mm, 17) else {
             return;
         };
+        let (errors, seconds) = (&run.errors, run.seconds);
+        dump.push(serde_json::json!({
+            "deg": deg,
+            "mm": mm,
+            "instances": run.instances,
+            "models": run.models,
+        }));
         let n = errors.len();
         let within = |t: f64, after: bool| {
             errors
@@ -137,5 +189,10 @@ fn icp_on_ycbv_sensor_depth_recovers_perturbed_poses() {
             "{deg}°/{mm} mm: {:.3} within 0.05 d after ICP",
             within(0.05, true)
         );
+    }
+    if let Some(path) = std::env::var_os("DPOD_ICP_STARTS") {
+        let json = serde_json::to_string(&dump).unwrap();
+        std::fs::write(&path, json).unwrap();
+        eprintln!("starts and results written to {}", path.to_string_lossy());
     }
 }

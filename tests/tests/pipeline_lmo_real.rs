@@ -26,14 +26,15 @@ const GT_FLOORS: Floors = Floors {
     ar_mspd: 0.42,
     corr_over_centre: 0.64,
 };
-/// With the built-in detector's boxes (206 detections, 68 on an instance of their object):
-/// AR_MSPD 0.066, AR 0.0382 (0.037 after stage 3 everywhere), mean mask IoU 0.751 against
-/// 0.495 for the box, median correspondence error 31.1 mm against the centre's 39.8 mm over
-/// the 66 crops that show their object (0.78 of it).
+/// With the built-in detector's boxes (the MobileNetV2-backbone detector; 241 detections, 137
+/// on an instance of their object): AR_MSSD 0.044, AR_MSPD 0.164, AR 0.104 (0.038 with the
+/// earlier plain detector), ADD(-S) 0.025, mean mask IoU 0.802 against 0.557 for the box,
+/// median correspondence error 28.4 mm against the centre's 43.7 mm over the 137 crops that show
+/// their object (0.65 of it).
 const BUILTIN_FLOORS: Floors = Floors {
-    ar: 0.03,
-    ar_mspd: 0.055,
-    corr_over_centre: 0.9,
+    ar: 0.085,
+    ar_mspd: 0.14,
+    corr_over_centre: 0.75,
 };
 /// How far CENet's real-image masks must beat the box taken as the mask (mean IoU).
 const MASK_OVER_BOX: f64 = 0.05;

@@ -1,10 +1,13 @@
 //! `dpod train --task detect` end to end on lavapipe with a tiny detector on the bundled demo
 //! object: the loss falls, and on a fixed synthetic validation set the detector finds the
 //! object (recall at IoU 0.5 above a stated floor); a run killed after a checkpoint and
-//! resumed ends with the same weights, bit for bit, as an unbroken run.
+//! resumed ends with the same weights, bit for bit, as an unbroken run; a run on the
+//! ImageNet-pretrained MobileNetV2 backbone starts from those weights and keeps its frozen
+//! blocks as they were.
 use std::path::{Path, PathBuf};
 
-use dpod_tests::gpu;
+use dpod_detect::Backbone;
+use dpod_tests::{data_dir, gpu};
 use dpod_train::{train_detector, DetectNetwork, DetectTrainConfig, SceneConfig, TrainOptions};
 
 /// Recall at IoU 0.5 the tiny run must reach on its synthetic validation set.
@@ -22,6 +25,7 @@ fn tiny(steps: u64) -> DetectTrainConfig {
         network: DetectNetwork {
             input_width: 128,
             input_height: 96,
+            backbone: Backbone::Plain,
             widths: [8, 16, 32, 32, 64],
         },
         backgrounds: None,
@@ -43,6 +47,8 @@ fn tiny(steps: u64) -> DetectTrainConfig {
             ..Default::default()
         },
         init_weights: None,
+        pretrained_encoder: None,
+        frozen: vec![],
     }
 }
 
@@ -209,4 +215,49 @@ fn damaged_detector_files_are_errors_naming_the_file() {
         .to_string();
     assert!(e.contains("detector.safetensors"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_mobilenet_run_starts_from_the_pretrained_backbone_and_keeps_frozen_blocks() {
+    let Some(data) = data_dir() else { return };
+    let pretrained = data.join("pretrained/mobilenetv2_features.safetensors");
+    let mut cfg = tiny(2);
+    cfg.network.backbone = Backbone::MobilenetV2;
+    cfg.pretrained_encoder = Some(pretrained.clone());
+    cfg.frozen = vec![
+        "features.0.".into(),
+        "features.1.".into(),
+        "features.2.".into(),
+    ];
+    cfg.validation_samples = 4;
+    cfg.anchor_images = 16;
+    let out = out_dir("mobilenet");
+    train_detector(gpu(), &cfg, &opts(&out, false, None)).unwrap();
+    let w = dpod_detect::DetectorWeights::load(&out.join("detector.safetensors")).unwrap();
+    assert_eq!(w.config.backbone, Backbone::MobilenetV2);
+    // The frozen blocks' convolutions are the file's, bit for bit; a trained one moved.
+    let mut file = w.clone();
+    file.load_backbone(&pretrained).unwrap();
+    let conv = |n: &str| n.ends_with(".weight") && w.tensors[n].0.len() == 4;
+    let mut frozen_checked = 0;
+    for (name, (_, t)) in &w.tensors {
+        if conv(name) && cfg.frozen.iter().any(|p| name.starts_with(p.as_str())) {
+            assert!(*t == file.tensors[name].1, "{name} changed although frozen");
+            frozen_checked += 1;
+        }
+    }
+    assert!(frozen_checked >= 5, "{frozen_checked} frozen convolutions");
+    let trained = "features.16.conv.2.weight";
+    assert!(
+        w.tensors[trained].1 != file.tensors[trained].1,
+        "{trained} did not train"
+    );
+    // Pretrained weights with the plain backbone are refused by the config check.
+    let mut plain = cfg.clone();
+    plain.network.backbone = Backbone::Plain;
+    let e = train_detector(gpu(), &plain, &opts(&out_dir("plainpre"), false, None))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("pretrained_encoder"), "{e}");
+    let _ = std::fs::remove_dir_all(&out);
 }

@@ -19,7 +19,9 @@
 //!   `finetune.json` from its result in `target/train-lmo-ft/`, then each `stageK.json` there
 //!   is (K = 3, 4, …) from the stage before's result in `target/train-lmo-sK/`; writes each
 //!   model of the last stage (as bf16), every stage's logs and curves (`finetune_`, `stageK_`
-//!   prefixes) and the validation metrics into its `assets/lmo/cenet/obj_*` folder. Extra
+//!   prefixes) and the validation metrics into its `assets/lmo/cenet/obj_*` folder; then the
+//!   LM-O detector (`assets/lmo/detector/train.json` in `target/train-lmo-detector/`, its
+//!   weights, log, curves and validation metrics into `assets/lmo/detector/`). Extra
 //!   arguments go to every `dpod train` run.
 use std::path::{Path, PathBuf};
 use std::process::{Command, ExitCode};
@@ -146,15 +148,28 @@ fn train_demo(extra: &[String]) -> Result<(), String> {
     }
     eprintln!("xtask: the demo CENet is in assets/demo/cenet/");
     // The demo detector (`dpod demo --detections builtin`).
-    let out = "target/train-demo-detector";
+    train_detector_into(
+        dpod,
+        "assets/demo/detector",
+        "target/train-demo-detector",
+        extra,
+    )?;
+    eprintln!("xtask: the demo detector is in assets/demo/detector/");
+    Ok(())
+}
+
+/// Trains the detector of `dest/train.json` into `out` (`dpod train --task detect`, run by
+/// `dpod`, with `extra` arguments) and copies its weights, log, curves and validation metrics
+/// into `dest`.
+fn train_detector_into(
+    dpod: fn(&[&str]) -> Command,
+    dest: &str,
+    out: &str,
+    extra: &[String],
+) -> Result<(), String> {
+    let config = format!("{dest}/train.json");
     let mut train = dpod(&[
-        "train",
-        "--task",
-        "detect",
-        "--config",
-        "assets/demo/detector/train.json",
-        "--out",
-        out,
+        "train", "--task", "detect", "--config", &config, "--out", out,
     ]);
     run(train.args(extra))?;
     for f in [
@@ -163,14 +178,10 @@ fn train_demo(extra: &[String]) -> Result<(), String> {
         "curves.png",
         "validation.json",
     ] {
-        let (src, dst) = (
-            Path::new(out).join(f),
-            Path::new("assets/demo/detector").join(f),
-        );
+        let (src, dst) = (Path::new(out).join(f), Path::new(dest).join(f));
         std::fs::copy(&src, &dst)
             .map_err(|e| format!("copying {} to {}: {e}", src.display(), dst.display()))?;
     }
-    eprintln!("xtask: the demo detector is in assets/demo/detector/");
     Ok(())
 }
 
@@ -245,6 +256,14 @@ fn train_lmo(extra: &[String]) -> Result<(), String> {
             dir.display()
         );
     }
+    // The LM-O detector (`dpod estimate --detections builtin`).
+    train_detector_into(
+        dpod_release,
+        "assets/lmo/detector",
+        "target/train-lmo-detector",
+        extra,
+    )?;
+    eprintln!("xtask: the LM-O detector is in assets/lmo/detector/");
     Ok(())
 }
 

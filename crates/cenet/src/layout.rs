@@ -143,6 +143,78 @@ pub(crate) const MOBILENET_SETTINGS: [(usize, usize, usize, usize); 7] = [
     (6, 320, 1, 1),
 ];
 
+/// The torchvision MobileNetV2 `features` (width multiplier `wm`, `in_channels` inputs) and the
+/// channels of its five skip outputs (features.1, .3, .6, .13, .18; strides 2 to 32).
+pub fn mobilenet_v2(in_channels: usize, wm: f64) -> (EncoderLayout, [usize; 5]) {
+    let c0 = div8(32.0 * wm);
+    let last_c = div8(1280.0 * wm.max(1.0));
+    let stem = ConvDesc::new(
+        "features.0.0",
+        Some("features.0.1".into()),
+        in_channels,
+        c0,
+        3,
+    )
+    .stride(2);
+    let mut blocks = Vec::new();
+    let mut outs = vec![c0];
+    let mut cin = c0;
+    for &(t, c, n, s) in &MOBILENET_SETTINGS {
+        let cout = div8(c as f64 * wm);
+        for i in 0..n {
+            let stride = if i == 0 { s } else { 1 };
+            let p = format!("features.{}.conv", blocks.len() + 1);
+            let hidden = (cin as f64 * t as f64).round() as usize;
+            let (expand, j) = if t != 1 {
+                let e = ConvDesc::new(
+                    &format!("{p}.0.0"),
+                    Some(format!("{p}.0.1")),
+                    cin,
+                    hidden,
+                    1,
+                );
+                (Some(e), 1)
+            } else {
+                (None, 0)
+            };
+            let depthwise = ConvDesc::new(
+                &format!("{p}.{j}.0"),
+                Some(format!("{p}.{j}.1")),
+                hidden,
+                hidden,
+                3,
+            )
+            .stride(stride)
+            .groups(hidden);
+            let project = ConvDesc::new(
+                &format!("{p}.{}", j + 1),
+                Some(format!("{p}.{}", j + 2)),
+                hidden,
+                cout,
+                1,
+            );
+            blocks.push(InvertedResidual {
+                expand,
+                depthwise,
+                project,
+                residual: stride == 1 && cin == cout,
+            });
+            outs.push(cout);
+            cin = cout;
+        }
+    }
+    let last = ConvDesc::new(
+        "features.18.0",
+        Some("features.18.1".into()),
+        cin,
+        last_c,
+        1,
+    );
+    outs.push(last_c);
+    let skips = MOBILENET_SKIPS.map(|i| outs[i]);
+    (EncoderLayout::MobilenetV2 { stem, blocks, last }, skips)
+}
+
 impl Layout {
     pub fn new(cfg: &CenetConfig) -> Self {
         let wm = cfg.width_mult;
@@ -200,75 +272,7 @@ impl Layout {
                     [ch[0], ch[0], ch[1], ch[2], ch[3]],
                 )
             }
-            EncoderKind::MobilenetV2 => {
-                let c0 = div8(32.0 * wm);
-                let last_c = div8(1280.0 * wm.max(1.0));
-                let stem = ConvDesc::new(
-                    "features.0.0",
-                    Some("features.0.1".into()),
-                    cfg.in_channels,
-                    c0,
-                    3,
-                )
-                .stride(2);
-                let mut blocks = Vec::new();
-                let mut outs = vec![c0];
-                let mut cin = c0;
-                for &(t, c, n, s) in &MOBILENET_SETTINGS {
-                    let cout = div8(c as f64 * wm);
-                    for i in 0..n {
-                        let stride = if i == 0 { s } else { 1 };
-                        let p = format!("features.{}.conv", blocks.len() + 1);
-                        let hidden = (cin as f64 * t as f64).round() as usize;
-                        let (expand, j) = if t != 1 {
-                            let e = ConvDesc::new(
-                                &format!("{p}.0.0"),
-                                Some(format!("{p}.0.1")),
-                                cin,
-                                hidden,
-                                1,
-                            );
-                            (Some(e), 1)
-                        } else {
-                            (None, 0)
-                        };
-                        let depthwise = ConvDesc::new(
-                            &format!("{p}.{j}.0"),
-                            Some(format!("{p}.{j}.1")),
-                            hidden,
-                            hidden,
-                            3,
-                        )
-                        .stride(stride)
-                        .groups(hidden);
-                        let project = ConvDesc::new(
-                            &format!("{p}.{}", j + 1),
-                            Some(format!("{p}.{}", j + 2)),
-                            hidden,
-                            cout,
-                            1,
-                        );
-                        blocks.push(InvertedResidual {
-                            expand,
-                            depthwise,
-                            project,
-                            residual: stride == 1 && cin == cout,
-                        });
-                        outs.push(cout);
-                        cin = cout;
-                    }
-                }
-                let last = ConvDesc::new(
-                    "features.18.0",
-                    Some("features.18.1".into()),
-                    cin,
-                    last_c,
-                    1,
-                );
-                outs.push(last_c);
-                let skips = MOBILENET_SKIPS.map(|i| outs[i]);
-                (EncoderLayout::MobilenetV2 { stem, blocks, last }, skips)
-            }
+            EncoderKind::MobilenetV2 => mobilenet_v2(cfg.in_channels, wm),
         };
         let trunks: Vec<String> = if cfg.shared_decoder {
             vec!["shared".into()]

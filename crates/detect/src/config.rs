@@ -10,18 +10,43 @@ pub const ANCHORS_PER_SCALE: usize = 3;
 /// Output strides of the two heads, finest first.
 pub const STRIDES: [usize; 2] = [16, 32];
 
-/// A compact YOLOv3-tiny-like detector: five stride-2 3×3 conv stages (conv + batch norm +
-/// ReLU), one more 3×3 conv at stride 32, a head at stride 32, and a head at stride 16 on the
-/// stride-32 features reduced (1×1), upsampled ×2 (bilinear), concatenated with the stride-16
-/// stage and fused (3×3). Each head predicts, per cell and anchor, `tx, ty, tw, th`,
-/// objectness and one logit per class.
+/// The feature extractor in front of the detector's neck and heads.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Backbone {
+    /// Five stride-2 3×3 conv stages (conv + batch norm + ReLU) of `widths[0..5]` channels,
+    /// trained from scratch.
+    #[default]
+    Plain,
+    /// torchvision's MobileNetV2 `features.0`–`features.17` (width 1.0, ImageNet-pretrained
+    /// weights loadable by [`crate::DetectorWeights::load_backbone`]): the stride-16 features
+    /// are the output of `features.13` (96 channels), the stride-32 ones of `features.17`
+    /// (320 channels); `widths[0..3]` are unused.
+    MobilenetV2,
+}
+
+impl Backbone {
+    pub fn is_plain(&self) -> bool {
+        *self == Backbone::Plain
+    }
+}
+
+/// A compact YOLOv3-tiny-like detector: a backbone ([`Backbone`]) with features at strides 16
+/// and 32, one more 3×3 conv at stride 32 (`widths[4]` channels), a head at stride 32, and a
+/// head at stride 16 on the stride-32 features reduced (1×1, `widths[3]`), upsampled ×2
+/// (bilinear), concatenated with the stride-16 features and fused (3×3, `widths[3]`). Each
+/// head predicts, per cell and anchor, `tx, ty, tw, th`, objectness and one logit per class.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DetectorConfig {
     /// Network input in pixels (multiples of 32); images are letterboxed into it.
     pub input_width: usize,
     pub input_height: usize,
-    /// Channels of the five stride-2 stages (strides 2, 4, 8, 16, 32).
+    /// The feature extractor (absent in files written before it existed: plain).
+    #[serde(default, skip_serializing_if = "Backbone::is_plain")]
+    pub backbone: Backbone,
+    /// Channels of the five stride-2 stages of the plain backbone (strides 2, 4, 8, 16, 32);
+    /// `widths[3]` and `widths[4]` are also the neck's.
     pub widths: [usize; 5],
     /// BOP object ids in class-index order.
     pub objects: Vec<u32>,

@@ -2,9 +2,10 @@
 //! save with the config in the metadata.
 //!
 //! Tensor names: `{layer}.conv.weight` (OIHW) and `{layer}.bn.{weight, bias, running_mean,
-//! running_var}` for the conv + batch norm + ReLU layers `backbone.0` … `backbone.5`,
-//! `neck.reduce`, `neck.fuse`; `{head}.weight` and `{head}.bias` for the heads `head16` and
-//! `head32`.
+//! running_var}` for the conv + batch norm + ReLU layers `backbone.0` … `backbone.5` (plain
+//! backbone) or `neck.context` (MobileNetV2), `neck.reduce`, `neck.fuse`; `{head}.weight` and
+//! `{head}.bias` for the heads `head16` and `head32`; the MobileNetV2 backbone's tensors keep
+//! torchvision's names (`features.N.…`).
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
@@ -13,7 +14,9 @@ use rand_chacha::ChaCha8Rng;
 use safetensors::tensor::{Dtype, TensorView};
 use safetensors::SafeTensors;
 
-use crate::config::{DetectorConfig, CONFIG_METADATA_KEY};
+use dpod_cenet::layout::{mobilenet_v2, ConvDesc, EncoderLayout, InvertedResidual};
+
+use crate::config::{Backbone, DetectorConfig, CONFIG_METADATA_KEY};
 use crate::DetectError;
 
 /// One convolution of the network.
@@ -42,17 +45,58 @@ impl LayerDesc {
     }
 }
 
-/// Index of each layer in [`layers`].
-pub(crate) mod idx {
-    pub const STAGE3: usize = 3;
-    pub const CONTEXT: usize = 5;
-    pub const REDUCE: usize = 6;
-    pub const FUSE: usize = 7;
-    pub const HEAD16: usize = 8;
-    pub const HEAD32: usize = 9;
+/// Positions in [`layers`] of the layers after the backbone.
+pub(crate) struct NeckIdx {
+    pub context: usize,
+    pub reduce: usize,
+    pub fuse: usize,
+    pub head16: usize,
+    pub head32: usize,
 }
 
-/// The layers in execution order (see [`DetectorConfig`]).
+pub(crate) fn neck_idx(c: &DetectorConfig) -> NeckIdx {
+    let o = if c.backbone.is_plain() { 5 } else { 0 };
+    NeckIdx {
+        context: o,
+        reduce: o + 1,
+        fuse: o + 2,
+        head16: o + 3,
+        head32: o + 4,
+    }
+}
+
+/// Output of `features.13` (stride 16) in [`mobilenet_backbone`]'s feature list (stem = 0).
+pub(crate) const MOBILENET_STRIDE16: usize = 13;
+/// Channels of the MobileNetV2 features at strides 16 and 32.
+const MOBILENET_CHANNELS: [usize; 2] = [96, 320];
+
+/// The MobileNetV2 backbone's layers, torchvision names: the stem (`features.0`) and the
+/// inverted residual blocks `features.1`–`features.17`.
+pub fn mobilenet_backbone() -> (ConvDesc, Vec<InvertedResidual>) {
+    match mobilenet_v2(3, 1.0).0 {
+        EncoderLayout::MobilenetV2 { stem, blocks, .. } => (stem, blocks),
+        EncoderLayout::Resnet { .. } => unreachable!("mobilenet_v2 lays out a MobileNetV2"),
+    }
+}
+
+/// Every convolution of the MobileNetV2 backbone in execution order (none for the plain one).
+pub fn backbone_convs(c: &DetectorConfig) -> Vec<ConvDesc> {
+    if c.backbone.is_plain() {
+        return Vec::new();
+    }
+    let (stem, blocks) = mobilenet_backbone();
+    let mut v = vec![stem];
+    for b in blocks {
+        v.extend(b.expand);
+        v.push(b.depthwise);
+        v.push(b.project);
+    }
+    v
+}
+
+/// The plain layers in execution order (see [`DetectorConfig`]): the plain backbone's five
+/// stages and its stride-32 conv (`backbone.0`–`backbone.5`), or for MobileNetV2 the stride-32
+/// conv alone (`neck.context`), then `neck.reduce`, `neck.fuse`, `head16`, `head32`.
 pub fn layers(c: &DetectorConfig) -> Vec<LayerDesc> {
     let l = |name: String, cin, cout, kernel, stride, norm| LayerDesc {
         name,
@@ -64,14 +108,24 @@ pub fn layers(c: &DetectorConfig) -> Vec<LayerDesc> {
     };
     let w = c.widths;
     let mut v = Vec::new();
-    let mut cin = 3;
-    for (i, &cout) in w.iter().enumerate() {
-        v.push(l(format!("backbone.{i}"), cin, cout, 3, 2, true));
-        cin = cout;
-    }
-    v.push(l("backbone.5".into(), w[4], w[4], 3, 1, true));
+    let stage16 = match c.backbone {
+        Backbone::Plain => {
+            let mut cin = 3;
+            for (i, &cout) in w.iter().enumerate() {
+                v.push(l(format!("backbone.{i}"), cin, cout, 3, 2, true));
+                cin = cout;
+            }
+            v.push(l("backbone.5".into(), w[4], w[4], 3, 1, true));
+            w[3]
+        }
+        Backbone::MobilenetV2 => {
+            let [c16, c32] = MOBILENET_CHANNELS;
+            v.push(l("neck.context".into(), c32, w[4], 3, 1, true));
+            c16
+        }
+    };
     v.push(l("neck.reduce".into(), w[4], w[3], 1, 1, true));
-    v.push(l("neck.fuse".into(), 2 * w[3], w[3], 3, 1, true));
+    v.push(l("neck.fuse".into(), w[3] + stage16, w[3], 3, 1, true));
     v.push(l("head16".into(), w[3], c.head_channels(), 1, 1, false));
     v.push(l("head32".into(), w[4], c.head_channels(), 1, 1, false));
     v
@@ -136,10 +190,101 @@ impl DetectorWeights {
                 tensors.insert(format!("{}.bias", l.name), (vec![l.cout], b));
             }
         }
+        for d in backbone_convs(config) {
+            let [co, ci, kh, kw] = d.weight_shape();
+            let bound = (2.0 / (ci * kh * kw) as f64).sqrt() * 3f64.sqrt();
+            let w: Vec<f32> = (0..co * ci * kh * kw)
+                .map(|_| rng.random_range(-bound..bound) as f32)
+                .collect();
+            tensors.insert(d.weight.clone(), (d.weight_shape().to_vec(), w));
+            let norm = d.norm.as_deref().expect("MobileNetV2 convs have norms");
+            for (s, v) in [
+                ("weight", 1.0),
+                ("bias", 0.0),
+                ("running_mean", 0.0),
+                ("running_var", 1.0),
+            ] {
+                tensors.insert(format!("{norm}.{s}"), (vec![co], vec![v; co]));
+            }
+        }
         Ok(Self {
             config: config.clone(),
             tensors,
         })
+    }
+
+    /// Replaces the MobileNetV2 backbone's tensors by those of a torchvision-named file (the
+    /// pretrained MobileNetV2 `features`). Every backbone tensor must be present with its shape
+    /// and finite; `features.18.*` (unused here), `classifier.*` and `*.num_batches_tracked`
+    /// are ignored, any other extra tensor is an error. Returns the number of tensors loaded.
+    pub fn load_backbone(&mut self, path: &Path) -> Result<usize, DetectError> {
+        if self.config.backbone.is_plain() {
+            return Err(DetectError::Config(format!(
+                "{}: the plain backbone has no pretrained weights to load",
+                path.display()
+            )));
+        }
+        let bytes = std::fs::read(path).map_err(|e| DetectError::file(path, e))?;
+        let st = SafeTensors::deserialize(&bytes).map_err(|e| DetectError::file(path, e))?;
+        let mut n = 0;
+        for (name, view) in st.tensors() {
+            if name.ends_with("num_batches_tracked")
+                || name.starts_with("features.18.")
+                || name.starts_with("classifier.")
+            {
+                continue;
+            }
+            let slot = match self.tensors.get_mut(&name) {
+                Some(s) if name.starts_with("features.") => s,
+                _ => {
+                    return Err(DetectError::file(
+                        path,
+                        format!("tensor {name:?} is not part of the MobileNetV2 backbone"),
+                    ))
+                }
+            };
+            if view.dtype() != Dtype::F32 || slot.0 != view.shape() {
+                return Err(DetectError::file(
+                    path,
+                    format!(
+                        "tensor {name:?} is {:?} {:?}, the backbone needs F32 {:?}",
+                        view.dtype(),
+                        view.shape(),
+                        slot.0
+                    ),
+                ));
+            }
+            let data: Vec<f32> = view
+                .data()
+                .chunks_exact(4)
+                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                .collect();
+            if let Some(i) = data.iter().position(|v| !v.is_finite()) {
+                return Err(DetectError::file(
+                    path,
+                    format!("tensor {name:?} has a non-finite value at index {i}"),
+                ));
+            }
+            slot.1 = data;
+            n += 1;
+        }
+        let want = self
+            .tensors
+            .keys()
+            .filter(|k| k.starts_with("features."))
+            .count();
+        if n != want {
+            let missing: Vec<&String> = self
+                .tensors
+                .keys()
+                .filter(|k| k.starts_with("features.") && st.tensor(k).is_err())
+                .collect();
+            return Err(DetectError::file(
+                path,
+                format!("missing backbone tensors {missing:?}"),
+            ));
+        }
+        Ok(n)
     }
 
     pub fn get(&self, name: &str) -> Result<&[f32], DetectError> {
@@ -262,6 +407,7 @@ mod tests {
         let config = DetectorConfig {
             input_width: 96,
             input_height: 64,
+            backbone: Default::default(),
             widths: [4, 8, 8, 12, 16],
             objects: vec![4, 2],
             anchors: vec![
@@ -287,6 +433,99 @@ mod tests {
                 && e.contains("non-finite value NaN at index 1"),
             "{e}"
         );
+        let _ = std::fs::remove_dir_all(dir);
+    }
+
+    /// A torchvision-named file fills exactly the MobileNetV2 backbone's tensors; a missing,
+    /// misshapen or foreign tensor, or a plain backbone, is an error naming the file.
+    #[test]
+    fn load_backbone_takes_torchvision_tensors_and_refuses_bad_files() {
+        let mut config = DetectorConfig {
+            input_width: 96,
+            input_height: 64,
+            backbone: Backbone::MobilenetV2,
+            widths: [4, 8, 8, 12, 16],
+            objects: vec![4, 2],
+            anchors: vec![[8.0, 8.0]; 6],
+        };
+        let source = DetectorWeights::init(&config, 1).unwrap();
+        let mut file: BTreeMap<String, (Vec<usize>, Vec<f32>)> = source
+            .tensors
+            .iter()
+            .filter(|(k, _)| k.starts_with("features."))
+            .map(|(k, v)| (k.clone(), v.clone()))
+            .collect();
+        file.insert("features.18.0.weight".into(), (vec![2], vec![1.0, 2.0]));
+        file.insert(
+            "features.0.1.num_batches_tracked".into(),
+            (vec![1], vec![3.0]),
+        );
+        let dir = std::env::temp_dir().join(format!("dpod-detect-bb-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let write = |name: &str, t: &BTreeMap<String, (Vec<usize>, Vec<f32>)>| {
+            let p = dir.join(name);
+            let owned: Vec<(String, Vec<usize>, Vec<u8>)> = t
+                .iter()
+                .map(|(n, (s, d))| (n.clone(), s.clone(), bytemuck::cast_slice(d).to_vec()))
+                .collect();
+            let views: Vec<(String, TensorView<'_>)> = owned
+                .iter()
+                .map(|(n, s, b)| {
+                    (
+                        n.clone(),
+                        TensorView::new(Dtype::F32, s.clone(), b).unwrap(),
+                    )
+                })
+                .collect();
+            std::fs::write(&p, safetensors::serialize(views, None).unwrap()).unwrap();
+            p
+        };
+        let good = write("mobilenet.safetensors", &file);
+        let mut w = DetectorWeights::init(&config, 2).unwrap();
+        let n = w.load_backbone(&good).unwrap();
+        assert_eq!(n, file.len() - 2);
+        for (k, v) in &w.tensors {
+            let want = if k.starts_with("features.") {
+                &source.tensors[k]
+            } else {
+                &DetectorWeights::init(&config, 2).unwrap().tensors[k]
+            };
+            assert!(v == want, "{k}");
+        }
+        let mut missing = file.clone();
+        missing.remove("features.5.conv.1.1.running_var");
+        let mut shape = file.clone();
+        shape.get_mut("features.3.conv.2.weight").unwrap().0.push(1);
+        let mut foreign = file.clone();
+        foreign.insert("neck.fuse.conv.weight".into(), (vec![1], vec![0.0]));
+        for (name, t, want) in [
+            (
+                "missing.safetensors",
+                &missing,
+                "features.5.conv.1.1.running_var",
+            ),
+            ("shape.safetensors", &shape, "features.3.conv.2.weight"),
+            (
+                "foreign.safetensors",
+                &foreign,
+                "not part of the MobileNetV2 backbone",
+            ),
+        ] {
+            let p = write(name, t);
+            let e = DetectorWeights::init(&config, 2)
+                .unwrap()
+                .load_backbone(&p)
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(name) && e.contains(want), "{e}");
+        }
+        config.backbone = Backbone::Plain;
+        let e = DetectorWeights::init(&config, 2)
+            .unwrap()
+            .load_backbone(&good)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("plain backbone"), "{e}");
         let _ = std::fs::remove_dir_all(dir);
     }
 }

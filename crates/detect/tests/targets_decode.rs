@@ -16,6 +16,7 @@ fn config() -> DetectorConfig {
     DetectorConfig {
         input_width: 160,
         input_height: 96,
+        backbone: Default::default(),
         widths: [8, 8, 8, 8, 8],
         objects: vec![3, 7, 9],
         anchors: vec![

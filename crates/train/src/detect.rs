@@ -14,7 +14,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use dpod_detect::{
-    build_targets, detection_metrics, fit_anchors, letterbox_input, DetectOptions,
+    build_targets, detection_metrics, fit_anchors, letterbox_input, Backbone, DetectOptions,
     DetectionMetrics, Detector, DetectorConfig, DetectorWeights, GtBox, ImageTargets,
     TrainableDetector, ANCHORS_PER_SCALE,
 };
@@ -22,7 +22,10 @@ use dpod_gpu::GpuContext;
 use dpod_nn::AdamConfig;
 use dpod_plot::Series;
 use dpod_render::Intrinsics;
-use dpod_synth::{Backgrounds, SceneSample, SceneSampler, SceneSamplerConfig};
+use dpod_synth::{
+    Backgrounds, Photometric, SceneSample, SceneSampler, SceneSamplerConfig,
+    CROP_MESH_COLOR_TOLERANCE,
+};
 use serde::{Deserialize, Serialize};
 
 use crate::{load_synth_models, CameraConfig, RotationConfig, TrainError, TrainOptions};
@@ -42,6 +45,9 @@ const VAL_BATCH: usize = 8;
 pub struct DetectNetwork {
     pub input_width: usize,
     pub input_height: usize,
+    /// `"plain"` (default) or `"mobilenet_v2"` (see [`dpod_detect::Backbone`]).
+    #[serde(default, skip_serializing_if = "Backbone::is_plain")]
+    pub backbone: Backbone,
     pub widths: [usize; 5],
 }
 
@@ -61,6 +67,23 @@ pub struct SceneConfig {
     /// run's `sampler.rotations`.
     #[serde(skip_serializing_if = "RotationConfig::is_uniform")]
     pub rotations: RotationConfig,
+    /// The photometric augmentation's ranges, as a CENet run's `sampler.photometric` (absent:
+    /// the augmentation's defaults).
+    #[serde(skip_serializing_if = "is_default_photometric")]
+    pub photometric: Photometric,
+    /// Render the scenes from copies of the models simplified to this fraction of their
+    /// bounding-box diagonal (colours kept, as a CENet run's `sampler.mesh_tolerance`); 0 (the
+    /// default) renders the meshes as loaded.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub mesh_tolerance: f64,
+}
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
+}
+
+fn is_default_photometric(p: &Photometric) -> bool {
+    *p == Photometric::default()
 }
 
 impl Default for SceneConfig {
@@ -74,6 +97,8 @@ impl Default for SceneConfig {
             min_pixels: 12,
             supersample: 2,
             rotations: RotationConfig::Uniform,
+            photometric: Photometric::default(),
+            mesh_tolerance: 0.0,
         }
     }
 }
@@ -127,6 +152,14 @@ pub struct DetectTrainConfig {
     /// training); its objects and network must be this config's, and its anchors are kept.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub init_weights: Option<PathBuf>,
+    /// torchvision MobileNetV2 `features` weights (e.g. the ImageNet-pretrained ones) for the
+    /// `mobilenet_v2` backbone of a run that starts from scratch (not with `init_weights`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pretrained_encoder: Option<PathBuf>,
+    /// Prefixes of the layers that do not train (e.g. `"features.3."`); their batch norms keep
+    /// updating their running statistics.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub frozen: Vec<String>,
 }
 
 /// `p` relative to `dir` unless absolute.
@@ -147,6 +180,7 @@ impl DetectTrainConfig {
         c.models = resolve(dir, &c.models);
         c.backgrounds = c.backgrounds.map(|b| resolve(dir, &b));
         c.init_weights = c.init_weights.map(|w| resolve(dir, &w));
+        c.pretrained_encoder = c.pretrained_encoder.map(|w| resolve(dir, &w));
         c.validate()
             .map_err(|m| TrainError::io(path, format!("config: {m}")))?;
         Ok(c)
@@ -192,8 +226,29 @@ impl DetectTrainConfig {
                 n.widths
             ));
         }
+        if self.pretrained_encoder.is_some() && n.backbone.is_plain() {
+            return Err(
+                "pretrained_encoder needs network.backbone \"mobilenet_v2\" (the plain backbone \
+                 trains from scratch)"
+                    .into(),
+            );
+        }
+        if let Some(p) = self.frozen.iter().find(|p| p.is_empty()) {
+            return Err(format!(
+                "frozen holds an empty prefix {p:?}, which would freeze all"
+            ));
+        }
         let s = &self.scenes;
         s.camera.validate("scenes.camera")?;
+        s.photometric
+            .validate()
+            .map_err(|e| format!("scenes.photometric: {e}"))?;
+        if !(s.mesh_tolerance.is_finite() && (0.0..1.0).contains(&s.mesh_tolerance)) {
+            return Err(format!(
+                "scenes.mesh_tolerance must be in [0, 1), not {}",
+                s.mesh_tolerance
+            ));
+        }
         crate::config::check_distance("scenes.distance", s.distance)?;
         if s.max_objects == 0 || s.max_objects > dpod_render::MAX_INSTANCES_PER_VIEW {
             return Err(format!(
@@ -347,19 +402,22 @@ fn initial_detector(path: &Path, cfg: &DetectTrainConfig) -> Result<DetectorWeig
     let c = &w.config;
     let n = &cfg.network;
     if c.objects != cfg.objects
-        || (c.input_width, c.input_height, c.widths) != (n.input_width, n.input_height, n.widths)
+        || (c.input_width, c.input_height, c.backbone, c.widths)
+            != (n.input_width, n.input_height, n.backbone, n.widths)
     {
         return Err(TrainError::Config(format!(
-            "init_weights {} detects objects {:?} with input {} × {} and widths {:?}; the config \
-             asks for objects {:?}, {} × {}, {:?}",
+            "init_weights {} detects objects {:?} with input {} × {}, backbone {:?} and widths \
+             {:?}; the config asks for objects {:?}, {} × {}, {:?}, {:?}",
             path.display(),
             c.objects,
             c.input_width,
             c.input_height,
+            c.backbone,
             c.widths,
             cfg.objects,
             n.input_width,
             n.input_height,
+            n.backbone,
             n.widths
         )));
     }
@@ -474,10 +532,28 @@ pub fn train_detector(
         min_visible_fraction: cfg.scenes.min_visible_fraction,
         min_pixels: cfg.scenes.min_pixels,
         supersample: cfg.scenes.supersample,
-        photometric: Default::default(),
+        photometric: cfg.scenes.photometric,
         rotations: cfg.scenes.rotations.prior(),
     };
-    let models = loaded.into_iter().map(|l| l.model).collect();
+    let tol = cfg.scenes.mesh_tolerance;
+    let models = loaded
+        .into_iter()
+        .map(|l| {
+            let mut m = l.model;
+            if tol > 0.0 {
+                let diag = glam::DVec3::from_array(m.frame.size).length();
+                m.mesh = dpod_mesh::simplify_colored(
+                    &m.mesh,
+                    (tol * diag) as f32,
+                    CROP_MESH_COLOR_TOLERANCE,
+                    0,
+                )
+                .map_err(|e| TrainError::Config(format!("object {}: simplifying: {e}", l.id)))?
+                .mesh;
+            }
+            Ok(m)
+        })
+        .collect::<Result<_, TrainError>>()?;
     let mut sampler = SceneSampler::new(ctx.clone(), models, backgrounds, sc)?;
     let val_set = sampler.sample(cfg.seed ^ VALIDATION_SEED, 0, cfg.validation_samples)?;
 
@@ -532,19 +608,25 @@ pub fn train_detector(
         let dc = DetectorConfig {
             input_width: cfg.network.input_width,
             input_height: cfg.network.input_height,
+            backbone: cfg.network.backbone,
             widths: cfg.network.widths,
             objects: cfg.objects.clone(),
             anchors,
         };
-        (
-            DetectorWeights::init(&dc, cfg.seed).map_err(detect_err)?,
-            0,
-            None,
-            Vec::new(),
-        )
+        let mut w = DetectorWeights::init(&dc, cfg.seed).map_err(detect_err)?;
+        if let Some(p) = &cfg.pretrained_encoder {
+            w.load_backbone(p).map_err(detect_err)?;
+        }
+        (w, 0, None, Vec::new())
     };
     let dc = weights.config.clone();
     let mut net = TrainableDetector::new(ctx.clone(), &weights).map_err(detect_err)?;
+    if !cfg.frozen.is_empty() && net.freeze(&cfg.frozen).map_err(detect_err)? == 0 {
+        return Err(TrainError::Config(format!(
+            "frozen {:?} matches no layer of the detector",
+            cfg.frozen
+        )));
+    }
     if let Some(a) = &adam {
         net.set_optimizer_state(a).map_err(detect_err)?;
     }
@@ -648,6 +730,7 @@ mod tests {
             network: DetectNetwork {
                 input_width: 320,
                 input_height: 256,
+                backbone: Backbone::Plain,
                 widths: [16, 32, 64, 128, 256],
             },
             backgrounds: None,
@@ -664,6 +747,8 @@ mod tests {
             anchor_images: 16,
             scenes: SceneConfig::default(),
             init_weights: None,
+            pretrained_encoder: None,
+            frozen: vec![],
         }
     }
 
@@ -672,10 +757,17 @@ mod tests {
         // A config of an earlier build (no rotations, no init_weights) serialises as before,
         // so its checkpoints still resume.
         let json = serde_json::to_string(&config()).unwrap();
-        assert!(
-            !json.contains("rotations") && !json.contains("init_weights"),
-            "{json}"
-        );
+        for field in [
+            "rotations",
+            "init_weights",
+            "backbone",
+            "pretrained_encoder",
+            "frozen",
+            "photometric",
+            "mesh_tolerance",
+        ] {
+            assert!(!json.contains(field), "{field} in {json}");
+        }
         let back: DetectTrainConfig = serde_json::from_str(&json).unwrap();
         assert_eq!(back, config());
         let mut c = config();
@@ -692,6 +784,48 @@ mod tests {
         );
         assert_eq!(serde_json::from_str::<DetectTrainConfig>(&json).unwrap(), c);
         assert_eq!(c.validate(), Ok(()));
+        // The pretrained backbone's fields round-trip and need the MobileNetV2 backbone.
+        c.pretrained_encoder = Some("mobilenetv2_features.safetensors".into());
+        c.frozen = vec!["features.0.".into()];
+        c.scenes.photometric.white_balance = 0.1;
+        let e = c.validate().unwrap_err();
+        assert!(
+            e.contains("pretrained_encoder") && e.contains("mobilenet_v2"),
+            "{e}"
+        );
+        c.network.backbone = Backbone::MobilenetV2;
+        let json = serde_json::to_string(&c).unwrap();
+        assert!(
+            json.contains(r#""backbone":"mobilenet_v2""#)
+                && json.contains(r#""frozen":["features.0."]"#)
+                && json.contains(r#""white_balance":0.1"#),
+            "{json}"
+        );
+        assert_eq!(serde_json::from_str::<DetectTrainConfig>(&json).unwrap(), c);
+        assert_eq!(c.validate(), Ok(()));
+        c.frozen = vec![String::new()];
+        assert!(c.validate().unwrap_err().contains("empty prefix"));
+        c.frozen.clear();
+        c.scenes.photometric.white_balance = -1.0;
+        assert!(c.validate().unwrap_err().contains("scenes.photometric"));
+        c.scenes.photometric.white_balance = 0.0;
+        c.scenes.mesh_tolerance = 1.5;
+        assert!(c.validate().unwrap_err().contains("scenes.mesh_tolerance"));
+    }
+
+    /// The shipped LM-O detector's config parses and validates (`cargo xtask train-lmo`).
+    #[test]
+    fn the_shipped_lmo_detector_config_loads() {
+        let p = Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../assets/lmo/detector/train.json"
+        ));
+        let c = DetectTrainConfig::load(p).unwrap();
+        assert_eq!(c.network.backbone, Backbone::MobilenetV2);
+        assert!(c
+            .pretrained_encoder
+            .as_ref()
+            .is_some_and(|e| e.ends_with("mobilenetv2_features.safetensors")));
     }
 
     #[test]
