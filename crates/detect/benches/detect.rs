@@ -3,22 +3,35 @@
 //! image, and the network's forward FLOPs. `cargo bench -p dpod-detect --bench detect`.
 use std::time::Instant;
 
-use dpod_detect::{layers, DetectOptions, Detector, DetectorConfig, DetectorWeights};
+use dpod_detect::{
+    backbone_convs, layers, DetectOptions, Detector, DetectorConfig, DetectorWeights,
+};
 use dpod_gpu::GpuContext;
 
 fn flops(cfg: &DetectorConfig) -> f64 {
-    // Stages 0..5 halve the resolution; the neck and the stride-16 head run at stride 16.
-    let (mut h, mut w) = (cfg.input_height, cfg.input_width);
+    let (ih, iw) = (cfg.input_height, cfg.input_width);
     let mut total = 0.0;
-    for (i, l) in layers(cfg).iter().enumerate() {
-        if i < 5 {
-            h /= 2;
-            w /= 2;
-        }
-        let (oh, ow) = match l.name.as_str() {
-            "neck.fuse" | "head16" => (cfg.input_height / 16, cfg.input_width / 16),
-            _ => (h, w),
+    // The MobileNetV2 backbone (if any), at each convolution's input resolution.
+    let (mut h, mut w) = (ih, iw);
+    for d in backbone_convs(cfg) {
+        total += d.flops(h, w);
+        h = (h + 2 * d.pad() - d.k) / d.stride + 1;
+        w = (w + 2 * d.pad() - d.k) / d.stride + 1;
+    }
+    // The plain stages `backbone.i` (i < 5) output stride 2^(i+1); the fuse and the
+    // stride-16 head run at stride 16, the rest at stride 32.
+    for l in layers(cfg) {
+        let stride = match l.name.as_str() {
+            "neck.fuse" | "head16" => 16,
+            n => match n
+                .strip_prefix("backbone.")
+                .and_then(|i| i.parse::<u32>().ok())
+            {
+                Some(i) if i < 5 => 2 << i,
+                _ => 32,
+            },
         };
+        let (oh, ow) = (ih / stride, iw / stride);
         total += 2.0 * (oh * ow * l.cout * l.cin * l.kernel * l.kernel) as f64;
     }
     total
@@ -57,10 +70,11 @@ fn main() {
             }
             let per = t.elapsed().as_secs_f64() / (reps * batch) as f64;
             println!(
-                "{name} ({}×{}, widths {:?}): batch {batch}: {:.1} ms per {}×{} image, network \
-                 {:.2} GFLOP per image ({:.1} GFLOP/s overall)",
+                "{name} ({}×{}, {:?} backbone, widths {:?}): batch {batch}: {:.1} ms per {}×{} \
+                 image, network {:.2} GFLOP per image ({:.1} GFLOP/s overall)",
                 cfg.input_width,
                 cfg.input_height,
+                cfg.backbone,
                 cfg.widths,
                 1e3 * per,
                 image.width(),
