@@ -78,10 +78,10 @@ fn mobile_acts(m: &MobileUnits, n: usize) -> Vec<Activation> {
 fn folded_conv(
     ctx: &GpuContext,
     weights: &DetectorWeights,
-    site: &ConvSite<'_>,
+    site: &ConvSite,
     act: Activation,
 ) -> Result<(Conv2d, Activation), DetectError> {
-    let w = weights.get(site.weight)?;
+    let w = weights.get(&site.weight)?;
     let (w, b, act) = match &site.norm {
         Some(p) => {
             let g = |s: &str| weights.get(&format!("{p}.{s}"));
@@ -153,8 +153,8 @@ fn check_input(cfg: &DetectorConfig, input: &[f32], n: usize) -> Result<(), Dete
 }
 
 /// A convolution of the network: tensor names, OIHW shape, stride and groups (padding k / 2).
-struct ConvSite<'a> {
-    weight: &'a str,
+struct ConvSite {
+    weight: String,
     bias: Option<String>,
     norm: Option<String>,
     shape: [usize; 4],
@@ -162,10 +162,10 @@ struct ConvSite<'a> {
     groups: usize,
 }
 
-impl<'a> ConvSite<'a> {
-    fn layer(d: &'a LayerDesc, weight: &'a str) -> Self {
+impl ConvSite {
+    fn layer(d: &LayerDesc) -> Self {
         Self {
-            weight,
+            weight: d.weight_name(),
             bias: (!d.norm).then(|| format!("{}.bias", d.name)),
             norm: d.norm.then(|| format!("{}.bn", d.name)),
             shape: d.weight_shape(),
@@ -174,9 +174,9 @@ impl<'a> ConvSite<'a> {
         }
     }
 
-    fn backbone(d: &'a ConvDesc) -> Self {
+    fn backbone(d: &ConvDesc) -> Self {
         Self {
-            weight: &d.weight,
+            weight: d.weight.clone(),
             bias: None,
             norm: d.norm.clone(),
             shape: d.weight_shape(),
@@ -212,8 +212,8 @@ impl TrainableDetector {
         config.validate()?;
         let mut params = Params::default();
         let mut units = Vec::new();
-        let mut add = |site: ConvSite<'_>| -> Result<(), DetectError> {
-            let w = weights.get(site.weight)?;
+        let mut add = |site: ConvSite| -> Result<(), DetectError> {
+            let w = weights.get(&site.weight)?;
             let bias = site.bias.as_deref().map(|n| weights.get(n)).transpose()?;
             let spec = ConvSpec::new(site.stride, site.shape[2] / 2, 1, site.groups);
             let conv = Conv2d::trainable(&ctx, w, bias, site.shape, spec)?;
@@ -236,7 +236,7 @@ impl TrainableDetector {
                 None => None,
             };
             units.push(Unit {
-                weight: site.weight.to_string(),
+                weight: site.weight,
                 bias: site.bias,
                 norm: site.norm,
                 conv,
@@ -250,8 +250,7 @@ impl TrainableDetector {
         }
         let first_layer = backbone.len();
         for d in layers(&config) {
-            let name = d.weight_name();
-            add(ConvSite::layer(&d, &name))?;
+            add(ConvSite::layer(&d))?;
         }
         let mobile = (!config.backbone.is_plain()).then(mobile_positions);
         let rec = Recorder::new(ctx.clone())?;
@@ -563,13 +562,8 @@ impl Detector {
         }
         let first_layer = backbone.len();
         for d in layers(&config) {
-            let name = d.weight_name();
-            convs.push(folded_conv(
-                &ctx,
-                weights,
-                &ConvSite::layer(&d, &name),
-                Activation::Relu,
-            )?);
+            let site = ConvSite::layer(&d);
+            convs.push(folded_conv(&ctx, weights, &site, Activation::Relu)?);
         }
         let rec = Recorder::new(ctx.clone())?;
         Ok(Self {

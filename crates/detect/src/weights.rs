@@ -131,6 +131,39 @@ pub fn layers(c: &DetectorConfig) -> Vec<LayerDesc> {
     v
 }
 
+/// The values of tensor `name` of the file at `path`, which must be F32 and, with `finite`,
+/// free of NaN and infinities (such weights made every detection vanish: 0 poses, exit 0).
+fn f32_values(
+    path: &Path,
+    name: &str,
+    view: &TensorView<'_>,
+    finite: bool,
+) -> Result<Vec<f32>, DetectError> {
+    if view.dtype() != Dtype::F32 {
+        return Err(DetectError::file(
+            path,
+            format!("tensor {name:?} is {:?}, not F32", view.dtype()),
+        ));
+    }
+    let data: Vec<f32> = view
+        .data()
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect();
+    if finite {
+        if let Some(i) = data.iter().position(|v| !v.is_finite()) {
+            return Err(DetectError::file(
+                path,
+                format!(
+                    "tensor {name:?} has a non-finite value {} at index {i}",
+                    data[i]
+                ),
+            ));
+        }
+    }
+    Ok(data)
+}
+
 /// Initial objectness bias: a prior of 1 % (keeps the first steps from being dominated by the
 /// many background slots).
 const OBJECTNESS_PRIOR: f64 = 0.01;
@@ -243,29 +276,17 @@ impl DetectorWeights {
                     ))
                 }
             };
-            if view.dtype() != Dtype::F32 || slot.0 != view.shape() {
+            if slot.0 != view.shape() {
                 return Err(DetectError::file(
                     path,
                     format!(
-                        "tensor {name:?} is {:?} {:?}, the backbone needs F32 {:?}",
-                        view.dtype(),
+                        "tensor {name:?} has shape {:?}, the backbone needs {:?}",
                         view.shape(),
                         slot.0
                     ),
                 ));
             }
-            let data: Vec<f32> = view
-                .data()
-                .chunks_exact(4)
-                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-                .collect();
-            if let Some(i) = data.iter().position(|v| !v.is_finite()) {
-                return Err(DetectError::file(
-                    path,
-                    format!("tensor {name:?} has a non-finite value at index {i}"),
-                ));
-            }
-            slot.1 = data;
+            slot.1 = f32_values(path, &name, &view, true)?;
             n += 1;
         }
         let want = self
@@ -341,18 +362,8 @@ impl DetectorWeights {
         let mut extra = BTreeMap::new();
         let mut seen = 0;
         for (name, view) in st.tensors() {
-            if view.dtype() != Dtype::F32 {
-                return Err(DetectError::file(
-                    path,
-                    format!("tensor {name:?} is not F32"),
-                ));
-            }
-            let data: Vec<f32> = view
-                .data()
-                .chunks_exact(4)
-                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-                .collect();
             if extra_prefixes.iter().any(|p| name.starts_with(p)) {
+                let data = f32_values(path, &name, &view, false)?;
                 extra.insert(name, (view.shape().to_vec(), data));
                 continue;
             }
@@ -369,17 +380,7 @@ impl DetectorWeights {
                     ),
                 ));
             }
-            // NaN / infinite weights made every detection vanish (0 poses, exit 0).
-            if let Some(i) = data.iter().position(|v| !v.is_finite()) {
-                return Err(DetectError::file(
-                    path,
-                    format!(
-                        "tensor {name:?} has a non-finite value {} at index {i}",
-                        data[i]
-                    ),
-                ));
-            }
-            slot.1 = data;
+            slot.1 = f32_values(path, &name, &view, true)?;
             seen += 1;
         }
         if seen != w.tensors.len() {
@@ -462,22 +463,15 @@ mod tests {
         );
         let dir = std::env::temp_dir().join(format!("dpod-detect-bb-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
+        // A file of just these tensors (`save` adds the config metadata, which
+        // `load_backbone` does not read).
         let write = |name: &str, t: &BTreeMap<String, (Vec<usize>, Vec<f32>)>| {
             let p = dir.join(name);
-            let owned: Vec<(String, Vec<usize>, Vec<u8>)> = t
-                .iter()
-                .map(|(n, (s, d))| (n.clone(), s.clone(), bytemuck::cast_slice(d).to_vec()))
-                .collect();
-            let views: Vec<(String, TensorView<'_>)> = owned
-                .iter()
-                .map(|(n, s, b)| {
-                    (
-                        n.clone(),
-                        TensorView::new(Dtype::F32, s.clone(), b).unwrap(),
-                    )
-                })
-                .collect();
-            std::fs::write(&p, safetensors::serialize(views, None).unwrap()).unwrap();
+            let file = DetectorWeights {
+                config: config.clone(),
+                tensors: t.clone(),
+            };
+            file.save(&p).unwrap();
             p
         };
         let good = write("mobilenet.safetensors", &file);

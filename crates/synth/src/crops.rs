@@ -41,6 +41,21 @@ pub struct SynthModel {
     pub symmetries: Symmetries,
 }
 
+impl SynthModel {
+    /// A copy of the mesh simplified to `tolerance` × the NOCS box's diagonal, the vertex
+    /// colours kept within [`CROP_MESH_COLOR_TOLERANCE`] (`dpod_mesh::simplify_colored`).
+    pub fn simplified_mesh(&self, tolerance: f64) -> Result<Mesh, dpod_mesh::ValidationError> {
+        let diag = DVec3::from_array(self.frame.size).length();
+        dpod_mesh::simplify_colored(
+            &self.mesh,
+            (tolerance * diag) as f32,
+            CROP_MESH_COLOR_TOLERANCE,
+            0,
+        )
+        .map(|s| s.mesh)
+    }
+}
+
 /// Sampling ranges.
 #[derive(Clone, Debug)]
 pub struct CropSamplerConfig {
@@ -320,15 +335,8 @@ impl CropSampler {
                     .iter()
                     .enumerate()
                     .map(|(i, m)| {
-                        let diag = DVec3::from_array(m.frame.size).length();
-                        dpod_mesh::simplify_colored(
-                            &m.mesh,
-                            (tol * diag) as f32,
-                            CROP_MESH_COLOR_TOLERANCE,
-                            0,
-                        )
-                        .map(|s| s.mesh)
-                        .map_err(|e| SynthError::Config(format!("model {i}: {e}")))
+                        m.simplified_mesh(tol)
+                            .map_err(|e| SynthError::Config(format!("model {i}: {e}")))
                     })
                     .collect::<Result<_, _>>()
             })

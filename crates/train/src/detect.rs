@@ -22,10 +22,7 @@ use dpod_gpu::GpuContext;
 use dpod_nn::AdamConfig;
 use dpod_plot::Series;
 use dpod_render::Intrinsics;
-use dpod_synth::{
-    Backgrounds, Photometric, SceneSample, SceneSampler, SceneSamplerConfig,
-    CROP_MESH_COLOR_TOLERANCE,
-};
+use dpod_synth::{Backgrounds, Photometric, SceneSample, SceneSampler, SceneSamplerConfig};
 use serde::{Deserialize, Serialize};
 
 use crate::{load_synth_models, CameraConfig, RotationConfig, TrainError, TrainOptions};
@@ -541,15 +538,9 @@ pub fn train_detector(
         .map(|l| {
             let mut m = l.model;
             if tol > 0.0 {
-                let diag = glam::DVec3::from_array(m.frame.size).length();
-                m.mesh = dpod_mesh::simplify_colored(
-                    &m.mesh,
-                    (tol * diag) as f32,
-                    CROP_MESH_COLOR_TOLERANCE,
-                    0,
-                )
-                .map_err(|e| TrainError::Config(format!("object {}: simplifying: {e}", l.id)))?
-                .mesh;
+                m.mesh = m.simplified_mesh(tol).map_err(|e| {
+                    TrainError::Config(format!("object {}: simplifying: {e}", l.id))
+                })?;
             }
             Ok(m)
         })
