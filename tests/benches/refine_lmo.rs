@@ -12,7 +12,7 @@
 use std::time::Instant;
 
 use dpod::render::{MeshStore, Renderer};
-use dpod_refine::{MultiViewRefiner, RefineConfig};
+use dpod_refine::RefineConfig;
 use dpod_tests::multiview_scene::{errors, load, scene, CROP};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -46,14 +46,7 @@ fn main() {
     let mut renderer = Renderer::new(ctx.clone());
     let store = MeshStore::new(&ctx, &[&o.mesh]).unwrap();
     let t = Instant::now();
-    let mut refiner = MultiViewRefiner::new(
-        ctx.clone(),
-        &o.mesh,
-        o.frame,
-        o.sym.clone(),
-        o.info.diameter,
-    )
-    .unwrap();
+    let mut refiner = o.refiner(&ctx);
     println!(
         "object {id} ({models}/, {} triangles, {} rendered), {n_views} views of {CROP}x{CROP}; \
          refiner set up in {:.0} ms",

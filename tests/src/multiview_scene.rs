@@ -8,7 +8,7 @@ use dpod::cenet::CropTransform;
 use dpod::geometry::{metrics, DMat3, DVec3, NocsFrame, Pose, Symmetries};
 use dpod::mesh::{Mesh, ModelInfo};
 use dpod::render::{Intrinsics, MeshStore, RenderInstance, RenderOptions, Renderer, View, NO_HIT};
-use dpod_refine::RefineView;
+use dpod_refine::{MultiViewRefiner, RefineView};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
@@ -53,6 +53,20 @@ pub fn load(data: &Path, models: &str, id: u32) -> Object {
         frame,
         sym,
         points,
+    }
+}
+
+impl Object {
+    /// The multi-view refiner of this object (default mesh simplification).
+    pub fn refiner(&self, ctx: &std::sync::Arc<dpod::gpu::GpuContext>) -> MultiViewRefiner {
+        MultiViewRefiner::new(
+            ctx.clone(),
+            &self.mesh,
+            self.frame,
+            self.sym.clone(),
+            self.info.diameter,
+        )
+        .unwrap()
     }
 }
 

@@ -62,6 +62,15 @@ pub struct RefineConfig {
     /// 0.5: on the demo sequence the refinement to 1.7 mm scores 0.80 × the view's own 9.5 mm
     /// estimate and must pass.
     pub keep_initial_below: f64,
+    /// In a set of several views, a view's own initial estimate is replaced by the refined
+    /// pose only when at least this many views of the set have their own estimate. With fewer,
+    /// the joint pose starts from the one estimate there is and the other views' predictions
+    /// are on crops placed where that estimate puts the object, so nothing independent
+    /// confirms or corrects it; views without an estimate still receive the refined pose.
+    /// 2: on the 50 real LM-O images with the built-in detector, most of the estimates that
+    /// such one-estimate pairs moved got worse. 0 or 1 turns the rule off; a single view is
+    /// refined regardless.
+    pub min_own_estimates: usize,
 }
 
 impl Default for RefineConfig {
@@ -79,6 +88,7 @@ impl Default for RefineConfig {
             soft: SoftParams::default(),
             require_majority: true,
             keep_initial_below: 0.5,
+            min_own_estimates: 2,
         }
     }
 }
@@ -495,6 +505,15 @@ impl MultiViewRefiner {
             || self.majority_better(views, &refined_scores, &start, start_scores, cfg)?;
         if accepted && cfg.keep_initial_below > 0.0 {
             self.keep_supported_initial(views, &mut poses, &refined_scores, cfg)?;
+        }
+        let own_estimates = views.iter().filter(|v| v.initial.is_some()).count();
+        if accepted && views.len() > 1 && own_estimates < cfg.min_own_estimates {
+            // Too few independent estimates: each keeps its own (see `min_own_estimates`).
+            for (p, v) in poses.iter_mut().zip(views) {
+                if let Some(initial) = v.initial {
+                    *p = initial;
+                }
+            }
         }
         if !accepted {
             // As if unrefined: each view's own estimate, the reference's carried elsewhere.

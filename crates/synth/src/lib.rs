@@ -15,7 +15,7 @@ pub use crops::{
     CROP_MESH_COLOR_TOLERANCE, DEFAULT_CROP_MESH_TOLERANCE,
 };
 pub use rotation::{random_rotation, view_sphere_rotation, RotationPrior};
-pub use scenes::{SceneSample, SceneSampler, SceneSamplerConfig};
+pub use scenes::{SceneSample, SceneSampler, SceneSamplerConfig, TableLayout};
 
 /// Errors of synthetic data generation.
 #[derive(Debug, thiserror::Error)]

@@ -2,19 +2,23 @@
 //! only): several objects at random poses rendered together at the network's input size, so
 //! they occlude each other, on a random background, photometrically augmented. Labels are the
 //! boxes of the visible pixels (BOP's `bbox_visib`) of each object visible enough; the others
-//! are returned as boxes to ignore.
+//! are returned as boxes to ignore. With a [`TableLayout`] the objects stand on a textured
+//! table plane, as in LM-O's test scenes, instead of floating at independent poses.
 use std::sync::Arc;
 
 use dpod_geometry::{DMat3, DVec3, Pose};
 use dpod_gpu::GpuContext;
-use dpod_mesh::Mesh;
+use dpod_mesh::{Mesh, Texture};
 use dpod_render::{Intrinsics, MeshStore, RenderInstance, RenderOptions, Renderer, View, NO_HIT};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::crops::{check_ranges, random_light};
-use crate::{photometric, Backgrounds, Photometric, RotationPrior, SynthError, SynthModel};
+use crate::{
+    photometric, view_sphere_rotation, Backgrounds, Photometric, RotationPrior, SynthError,
+    SynthModel,
+};
 
 /// Sampling ranges of [`SceneSampler`].
 #[derive(Clone, Debug)]
@@ -40,8 +44,70 @@ pub struct SceneSamplerConfig {
     /// a shrunk camera image).
     pub supersample: u32,
     pub photometric: Photometric,
-    /// How each object's rotation is drawn (the camera's view of it at the image centre).
+    /// How each object's rotation is drawn (the camera's view of it at the image centre);
+    /// unused with a `table`.
     pub rotations: RotationPrior,
+    /// Objects standing on a table plane instead of at independent poses.
+    pub table: Option<TableLayout>,
+}
+
+/// Objects standing on a table (paper, "Data Preparation": the training poses should cover
+/// the application's; LM-O's objects stand on a table seen from above). Per image one camera
+/// elevation above the table and one roll, drawn as [`RotationPrior::ViewSphere`] draws them
+/// and shared by every object, so that all their +z axes are the table's normal; each object
+/// turns about it by its own azimuth and stands with the bottom of its box on the plane, at a
+/// random image position whose ray meets the plane within the distance range. The table top
+/// is drawn with one of `textures` (repeated every `tile` mm, drawn per table mesh) where
+/// given; without textures only the layout applies.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TableLayout {
+    /// Camera elevation above the table plane, degrees (`0 <= low <= high <= 90`).
+    pub elevation: (f64, f64),
+    /// Camera roll about the optical axis, at most this many degrees (`0..=180`).
+    pub roll: f64,
+    /// Table-top textures, one table mesh each.
+    pub textures: Vec<Texture>,
+    /// Range of the texture's repeat length on the table, mm.
+    pub tile: (f64, f64),
+}
+
+impl TableLayout {
+    fn validate(&self) -> Result<(), String> {
+        let (lo, hi) = self.elevation;
+        if !(0.0..=90.0).contains(&lo) || !(0.0..=90.0).contains(&hi) || lo > hi {
+            return Err(format!(
+                "table elevation [{lo}, {hi}] must satisfy 0 <= low <= high <= 90"
+            ));
+        }
+        if !(0.0..=180.0).contains(&self.roll) {
+            return Err(format!("table roll {} must be within 0..=180", self.roll));
+        }
+        let (a, b) = self.tile;
+        if !(a > 0.0 && a <= b && b.is_finite()) {
+            return Err(format!(
+                "table tile [{a}, {b}] must satisfy 0 < low <= high"
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Tries per object to find a table position in the image, clear of the objects placed.
+const TABLE_PLACEMENT_TRIES: usize = 24;
+
+/// A square table top of side `side` mm centred at the origin of the model's xy plane
+/// (normal +z), `texture` repeated every `tile` mm.
+fn table_mesh(side: f64, tile: f64, texture: Texture) -> Mesh {
+    let h = 0.5 * side as f32;
+    let r = (side / tile) as f32;
+    Mesh {
+        positions: vec![[-h, -h, 0.0], [h, -h, 0.0], [h, h, 0.0], [-h, h, 0.0]],
+        normals: Some(vec![[0.0, 0.0, 1.0]; 4]),
+        colors: None,
+        uvs: Some(vec![[0.0, 0.0], [r, 0.0], [r, r], [0.0, r]]),
+        texture: Some(texture),
+        triangles: vec![[0, 1, 2], [0, 2, 3]],
+    }
 }
 
 /// One training image.
@@ -98,7 +164,23 @@ impl SceneSampler {
         c.photometric
             .validate()
             .map_err(|e| SynthError::Config(format!("photometric: {e}")))?;
-        let refs: Vec<&Mesh> = models.iter().map(|m| &m.mesh).collect();
+        // Table meshes follow the models in the store: wide enough to reach the image's edges
+        // at the far end of the distance range, the repeat length drawn per texture.
+        let mut tables = Vec::new();
+        if let Some(t) = &c.table {
+            t.validate().map_err(SynthError::Config)?;
+            let side = 4.0 * c.distance.1;
+            let mut rng = ChaCha8Rng::seed_from_u64(0x7ab1e);
+            for tex in &t.textures {
+                let tile = rng.random_range(t.tile.0..=t.tile.1);
+                tables.push(table_mesh(side, tile, tex.clone()));
+            }
+        }
+        let refs: Vec<&Mesh> = models
+            .iter()
+            .map(|m| &m.mesh)
+            .chain(tables.iter())
+            .collect();
         let store = MeshStore::new(&ctx, &refs)?;
         Ok(Self {
             renderer: Renderer::new(ctx),
@@ -156,6 +238,10 @@ impl SceneSampler {
             order.truncate(count);
             order
         };
+        if let Some(table) = &c.table {
+            self.plan_table(table, picked, &mut view, rng);
+            return view;
+        }
         let fk = c.intrinsics;
         let (w, h) = (c.image_size.0 as f64, c.image_size.1 as f64);
         for m in picked {
@@ -176,6 +262,100 @@ impl SceneSampler {
             });
         }
         view
+    }
+
+    /// Places `picked` on a table (see [`TableLayout`]) and, with textures, the table itself
+    /// as the view's last instance. Objects without a free position are left out.
+    fn plan_table(
+        &self,
+        table: &TableLayout,
+        picked: Vec<usize>,
+        view: &mut View,
+        rng: &mut ChaCha8Rng,
+    ) {
+        let c = &self.config;
+        let (s0, s1) = (
+            table.elevation.0.to_radians().sin(),
+            table.elevation.1.to_radians().sin(),
+        );
+        let elevation = (s0 + (s1 - s0) * rng.random::<f64>())
+            .clamp(-1.0, 1.0)
+            .asin();
+        let roll = table.roll.to_radians() * (2.0 * rng.random::<f64>() - 1.0);
+        let rotation = |azimuth: f64| {
+            DMat3::from_cols_array(&view_sphere_rotation(elevation, azimuth, roll)).transpose()
+        };
+        // The table's normal in the camera (every azimuth gives the same).
+        let normal = rotation(0.0) * DVec3::Z;
+        let fk = c.intrinsics;
+        let (w, h) = (c.image_size.0 as f64, c.image_size.1 as f64);
+        let ray = |u: f64, v: f64| DVec3::new((u - fk.cx) / fk.fx, (v - fk.cy) / fk.fy, 1.0);
+        // The plane through a point at a random distance in the middle of the image.
+        let anchor = rng.random_range(c.distance.0..=c.distance.1)
+            * ray(
+                rng.random_range(0.3..0.7) * w,
+                rng.random_range(0.3..0.7) * h,
+            );
+        let height = normal.dot(anchor);
+        let mut placed: Vec<(DVec3, f64)> = Vec::new();
+        for m in picked {
+            let model = &self.models[m];
+            let (lo, size) = (
+                DVec3::from_array(model.frame.min),
+                DVec3::from_array(model.frame.size),
+            );
+            let radius = 0.5 * size.x.hypot(size.y);
+            let bottom = DVec3::new(lo.x + 0.5 * size.x, lo.y + 0.5 * size.y, lo.z);
+            for _ in 0..TABLE_PLACEMENT_TRIES {
+                let r = ray(
+                    rng.random_range(0.05..0.95) * w,
+                    rng.random_range(0.05..0.95) * h,
+                );
+                let azimuth = std::f64::consts::TAU * rng.random::<f64>();
+                let along = normal.dot(r);
+                if along.abs() < 1e-9 {
+                    continue;
+                }
+                let foot = (height / along) * r;
+                // In front, within the distance range, and not inside an object placed.
+                if !(c.distance.0..=c.distance.1).contains(&foot.z)
+                    || placed
+                        .iter()
+                        .any(|(p, q)| (foot - *p).length() < 0.6 * (radius + q))
+                {
+                    continue;
+                }
+                let rot = rotation(azimuth);
+                let pose = Pose::new(rot, foot - rot * bottom);
+                view.instances.push(RenderInstance {
+                    mesh: m,
+                    rotation: pose.r_row_major(),
+                    translation: pose.t.to_array(),
+                    nocs: Some(model.frame),
+                });
+                placed.push((foot, radius));
+                break;
+            }
+        }
+        if !table.textures.is_empty() {
+            let k = rng.random_range(0..table.textures.len());
+            let rot = rotation(std::f64::consts::TAU * rng.random::<f64>());
+            // The table's centre moves within a quarter of its side, so its edges show at times.
+            let side = 4.0 * c.distance.1;
+            let shift = rot
+                * DVec3::new(
+                    rng.random_range(-0.25..0.25) * side,
+                    rng.random_range(-0.25..0.25) * side,
+                    0.0,
+                );
+            let pose = Pose::new(rot, anchor + shift);
+            view.instances.push(RenderInstance {
+                mesh: self.models.len() + k,
+                rotation: pose.r_row_major(),
+                translation: pose.t.to_array(),
+                nocs: None,
+            });
+        }
     }
 
     /// Samples `first .. first + n`: the same (seed, index) always gives the same image.
@@ -208,6 +388,7 @@ impl SceneSampler {
                     .render(&self.store, chunk, &RenderOptions::default())?,
             );
         }
+        let n_models = self.models.len();
         let mut out = Vec::with_capacity(n);
         for ((view, image), rng) in views.iter().zip(images).zip(rngs.iter_mut()) {
             let mut rgb = self.backgrounds.sample(rng, cfg.width, cfg.height)?;
@@ -241,7 +422,9 @@ impl SceneSampler {
             let mut boxes = Vec::new();
             let mut ignore = Vec::new();
             let mut poses = Vec::new();
-            for (k, inst) in view.instances.iter().enumerate() {
+            // The models' instances (a table, drawn last, is background).
+            let objects = view.instances.iter().take_while(|i| i.mesh < n_models);
+            for (k, inst) in objects.enumerate() {
                 poses.push((
                     inst.mesh,
                     Pose::from_row_major(&inst.rotation, &inst.translation),

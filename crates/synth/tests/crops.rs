@@ -1,25 +1,12 @@
 //! Training crops: targets agree with the geometry, samples are deterministic per index, both
 //! modalities produce finite inputs, and view-sphere rotations stay within their bounds.
-use dpod_geometry::{DVec2, DVec3, Symmetries};
-use dpod_mesh::{primitives::demo_object, ModelInfo};
-use dpod_render::NocsFrame;
+mod common;
+
+use common::model;
+use dpod_geometry::{DVec2, DVec3};
 use dpod_synth::{
     Backgrounds, CropFraming, CropSample, CropSampler, CropSamplerConfig, Modality, RotationPrior,
-    SynthModel,
 };
-
-fn model() -> SynthModel {
-    let mesh = demo_object();
-    let info = ModelInfo::from_mesh(&mesh);
-    SynthModel {
-        mesh,
-        frame: NocsFrame {
-            min: info.min,
-            size: info.size,
-        },
-        symmetries: Symmetries::none(),
-    }
-}
 
 fn sampler(modality: Modality) -> CropSampler {
     let ctx = dpod_gpu::GpuContext::shared().expect("a GPU adapter (lavapipe in CI) is required");

@@ -73,6 +73,76 @@ pub struct SceneConfig {
     /// default) renders the meshes as loaded.
     #[serde(skip_serializing_if = "is_zero")]
     pub mesh_tolerance: f64,
+    /// Objects standing on a textured table (see [`TableConfig`]) instead of at independent
+    /// `rotations`; absent: independent poses.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub table: Option<TableConfig>,
+}
+
+/// `scenes.table`: the table layout of `dpod_synth::TableLayout`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TableConfig {
+    /// Camera elevation above the table, degrees.
+    pub elevation: [f64; 2],
+    /// Camera roll about the optical axis, at most this many degrees.
+    pub roll: f64,
+    /// Folder of table-top textures (JPEG or PNG, searched recursively; relative to the
+    /// config file); absent: the table is not drawn, only the layout applies.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub textures: Option<PathBuf>,
+    /// How many of the folder's images are used, drawn by the run's seed (each decoded once
+    /// and shrunk to at most [`TABLE_TEXTURE_SIZE`] pixels a side).
+    #[serde(default = "default_table_textures")]
+    pub texture_count: usize,
+    /// Range of the texture's repeat length on the table, mm.
+    #[serde(default = "default_table_tile")]
+    pub tile: [f64; 2],
+}
+
+/// The largest side of a table texture, pixels.
+pub const TABLE_TEXTURE_SIZE: u32 = 256;
+
+fn default_table_textures() -> usize {
+    32
+}
+
+fn default_table_tile() -> [f64; 2] {
+    [150.0, 600.0]
+}
+
+impl TableConfig {
+    /// The sampler's layout, the textures drawn by `seed` and loaded.
+    fn layout(&self, seed: u64) -> Result<dpod_synth::TableLayout, TrainError> {
+        use rand::seq::SliceRandom;
+        use rand::SeedableRng;
+        let mut textures = Vec::new();
+        if let Some(dir) = &self.textures {
+            let mut paths = dpod_synth::list_images(dir)?;
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x7ab1_e7e4);
+            paths.shuffle(&mut rng);
+            paths.truncate(self.texture_count);
+            for p in paths {
+                let img = image::open(&p).map_err(|e| TrainError::io(&p, e))?;
+                let img = if img.width().max(img.height()) > TABLE_TEXTURE_SIZE {
+                    img.resize(
+                        TABLE_TEXTURE_SIZE,
+                        TABLE_TEXTURE_SIZE,
+                        image::imageops::FilterType::Triangle,
+                    )
+                } else {
+                    img
+                };
+                textures.push(dpod_mesh::Texture::from_image(img));
+            }
+        }
+        Ok(dpod_synth::TableLayout {
+            elevation: (self.elevation[0], self.elevation[1]),
+            roll: self.roll,
+            textures,
+            tile: (self.tile[0], self.tile[1]),
+        })
+    }
 }
 
 fn is_zero(v: &f64) -> bool {
@@ -96,6 +166,7 @@ impl Default for SceneConfig {
             rotations: RotationConfig::Uniform,
             photometric: Photometric::default(),
             mesh_tolerance: 0.0,
+            table: None,
         }
     }
 }
@@ -178,6 +249,9 @@ impl DetectTrainConfig {
         c.backgrounds = c.backgrounds.map(|b| resolve(dir, &b));
         c.init_weights = c.init_weights.map(|w| resolve(dir, &w));
         c.pretrained_encoder = c.pretrained_encoder.map(|w| resolve(dir, &w));
+        if let Some(t) = &mut c.scenes.table {
+            t.textures = t.textures.as_ref().map(|d| resolve(dir, d));
+        }
         c.validate()
             .map_err(|m| TrainError::io(path, format!("config: {m}")))?;
         Ok(c)
@@ -205,6 +279,18 @@ impl DetectTrainConfig {
         }
         if self.anchor_images == 0 {
             return Err("anchor_images must be positive".into());
+        }
+        if let Some(t) = &self.scenes.table {
+            if !self.scenes.rotations.is_uniform() {
+                return Err(
+                    "scenes.table places the objects upright on the table: give it or \
+                     scenes.rotations, not both"
+                        .into(),
+                );
+            }
+            if t.textures.is_some() && t.texture_count == 0 {
+                return Err("scenes.table.texture_count must be positive".into());
+            }
         }
         let n = &self.network;
         if n.input_width == 0
@@ -531,6 +617,10 @@ pub fn train_detector(
         supersample: cfg.scenes.supersample,
         photometric: cfg.scenes.photometric,
         rotations: cfg.scenes.rotations.prior(),
+        table: match &cfg.scenes.table {
+            Some(t) => Some(t.layout(cfg.seed)?),
+            None => None,
+        },
     };
     let tol = cfg.scenes.mesh_tolerance;
     let models = loaded
@@ -756,6 +846,7 @@ mod tests {
             "frozen",
             "photometric",
             "mesh_tolerance",
+            "table",
         ] {
             assert!(!json.contains(field), "{field} in {json}");
         }
@@ -802,9 +893,70 @@ mod tests {
         c.scenes.photometric.white_balance = 0.0;
         c.scenes.mesh_tolerance = 1.5;
         assert!(c.validate().unwrap_err().contains("scenes.mesh_tolerance"));
+        c.scenes.mesh_tolerance = 0.0;
+        // The table layout: its optional fields take their defaults, and it excludes
+        // `rotations` (it sets every object's rotation itself).
+        let json = serde_json::to_string(&c).unwrap().replace(
+            r#""max_objects""#,
+            r#""table":{"elevation":[10,80],"roll":30},"max_objects""#,
+        );
+        let mut t: DetectTrainConfig = serde_json::from_str(&json).unwrap();
+        let table = t.scenes.table.clone().unwrap();
+        assert_eq!(
+            (table.textures, table.texture_count, table.tile),
+            (None, 32, [150.0, 600.0])
+        );
+        assert!(t.validate().unwrap_err().contains("scenes.rotations"));
+        t.scenes.rotations = RotationConfig::Uniform;
+        assert_eq!(t.validate(), Ok(()));
+        assert_eq!(
+            serde_json::from_str::<DetectTrainConfig>(&serde_json::to_string(&t).unwrap()).unwrap(),
+            t
+        );
+        t.scenes.table.as_mut().unwrap().textures = Some("textures".into());
+        t.scenes.table.as_mut().unwrap().texture_count = 0;
+        assert!(t.validate().unwrap_err().contains("texture_count"));
     }
 
     /// The shipped LM-O detector's config parses and validates (`cargo xtask train-lmo`).
+    #[test]
+    fn table_textures_are_drawn_by_the_seed_shrunk_and_bad_files_named() {
+        let dir = std::env::temp_dir().join(format!("dpod-table-{}", std::process::id()));
+        std::fs::create_dir_all(dir.join("sub")).unwrap();
+        for (i, (w, h)) in [(300u32, 200u32), (64, 64), (512, 512)].iter().enumerate() {
+            image::RgbImage::from_pixel(*w, *h, image::Rgb([i as u8 * 80, 20, 30]))
+                .save(dir.join("sub").join(format!("t{i}.png")))
+                .unwrap();
+        }
+        let cfg = TableConfig {
+            elevation: [10.0, 80.0],
+            roll: 30.0,
+            textures: Some(dir.clone()),
+            texture_count: 2,
+            tile: [150.0, 600.0],
+        };
+        let a = cfg.layout(1).unwrap();
+        assert_eq!(a.textures.len(), 2);
+        assert!(a
+            .textures
+            .iter()
+            .all(|t| t.width.max(t.height) <= TABLE_TEXTURE_SIZE && t.width > 0));
+        assert_eq!(
+            a,
+            cfg.layout(1).unwrap(),
+            "the same seed draws the same textures"
+        );
+        let all = TableConfig {
+            texture_count: 10,
+            ..cfg.clone()
+        };
+        assert_eq!(all.layout(5).unwrap().textures.len(), 3);
+        std::fs::write(dir.join("sub").join("t9.png"), b"not a png").unwrap();
+        let e = all.layout(5).unwrap_err().to_string();
+        assert!(e.contains("t9.png"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
     #[test]
     fn the_shipped_lmo_detector_config_loads() {
         let p = Path::new(concat!(
