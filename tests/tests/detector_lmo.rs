@@ -9,10 +9,11 @@ use dpod::detections::{detect_scene, score_detections, write_bop_detections};
 use dpod::estimate::BuiltinDetector;
 use dpod_tests::{data_dir, gpu};
 
-/// Overall recall at IoU 0.5 on the LM-O images, and mean IoU: measured 0.326 and 0.245 (383
-/// targets in 50 images; the earlier plain-backbone detector: 0.144 and 0.114).
-const RECALL_FLOOR: f64 = 0.28;
-const MEAN_IOU_FLOOR: f64 = 0.21;
+/// Overall recall at IoU 0.5 on the LM-O images, and mean IoU: measured 0.431 and 0.325 (383
+/// targets in 50 images; after stage 1 alone 0.326 and 0.245; the earlier plain-backbone
+/// detector: 0.144 and 0.114).
+const RECALL_FLOOR: f64 = 0.40;
+const MEAN_IOU_FLOOR: f64 = 0.30;
 
 #[test]
 fn the_shipped_lmo_detector_finds_objects_in_real_images() {

@@ -26,15 +26,15 @@ const GT_FLOORS: Floors = Floors {
     ar_mspd: 0.42,
     corr_over_centre: 0.64,
 };
-/// With the built-in detector's boxes (the MobileNetV2-backbone detector; 241 detections, 137
-/// on an instance of their object): AR_MSSD 0.044, AR_MSPD 0.164, AR 0.104 (0.038 with the
-/// earlier plain detector), ADD(-S) 0.025, mean mask IoU 0.802 against 0.557 for the box,
-/// median correspondence error 28.4 mm against the centre's 43.7 mm over the 137 crops that show
-/// their object (0.65 of it).
+/// With the built-in detector's boxes (the MobileNetV2-backbone detector after its table-plane
+/// stage 2; 327 poses, 189 crops on an instance of their object): AR_MSSD 0.064, AR_MSPD 0.212,
+/// AR 0.138 (0.104 after its stage 1, 0.038 with the earlier plain detector), ADD(-S) 0.041,
+/// mean mask IoU 0.748 against 0.513 for the box, median correspondence error 30.9 mm against
+/// the centre's 47.1 mm over 186 of those crops (0.66 of it).
 const BUILTIN_FLOORS: Floors = Floors {
-    ar: 0.085,
-    ar_mspd: 0.14,
-    corr_over_centre: 0.75,
+    ar: 0.12,
+    ar_mspd: 0.19,
+    corr_over_centre: 0.72,
 };
 /// How far CENet's real-image masks must beat the box taken as the mask (mean IoU).
 const MASK_OVER_BOX: f64 = 0.05;

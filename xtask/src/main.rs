@@ -20,9 +20,10 @@
 //!   is (K = 3, 4, …) from the stage before's result in `target/train-lmo-sK/`; writes each
 //!   model of the last stage (as bf16), every stage's logs and curves (`finetune_`, `stageK_`
 //!   prefixes) and the validation metrics into its `assets/lmo/cenet/obj_*` folder; then the
-//!   LM-O detector (`assets/lmo/detector/train.json` in `target/train-lmo-detector/`, its
-//!   weights, log, curves and validation metrics into `assets/lmo/detector/`). Extra
-//!   arguments go to every `dpod train` run.
+//!   LM-O detector (`assets/lmo/detector/train.json` in `target/train-lmo-detector/`, then
+//!   each `stageK.json` there is, K = 2, 3, …, in `target/train-lmo-detector-sK/`; the last
+//!   stage's weights and validation metrics, every stage's log and curves into
+//!   `assets/lmo/detector/`). Extra arguments go to every `dpod train` run.
 use std::path::{Path, PathBuf};
 use std::process::{Command, ExitCode};
 
@@ -159,28 +160,45 @@ fn train_demo(extra: &[String]) -> Result<(), String> {
 }
 
 /// Trains the detector of `dest/train.json` into `out` (`dpod train --task detect`, run by
-/// `dpod`, with `extra` arguments) and copies its weights, log, curves and validation metrics
-/// into `dest`.
+/// `dpod`, with `extra` arguments), then each `dest/stageK.json` (K = 2, 3, …, while they
+/// exist; each names the stage before's `detector.safetensors` as its `init_weights`) into
+/// `out-sK`, and copies the last stage's weights and validation metrics and every stage's log
+/// and curves (`stageK_` prefixes) into `dest`.
 fn train_detector_into(
     dpod: fn(&[&str]) -> Command,
     dest: &str,
     out: &str,
     extra: &[String],
 ) -> Result<(), String> {
-    let config = format!("{dest}/train.json");
-    let mut train = dpod(&[
-        "train", "--task", "detect", "--config", &config, "--out", out,
-    ]);
-    run(train.args(extra))?;
-    for f in [
-        "detector.safetensors",
-        "log.csv",
-        "curves.png",
-        "validation.json",
-    ] {
-        let (src, dst) = (Path::new(out).join(f), Path::new(dest).join(f));
+    let copy = |src: PathBuf, dst: PathBuf| {
         std::fs::copy(&src, &dst)
-            .map_err(|e| format!("copying {} to {}: {e}", src.display(), dst.display()))?;
+            .map(|_| ())
+            .map_err(|e| format!("copying {} to {}: {e}", src.display(), dst.display()))
+    };
+    let mut stages = vec![("train.json".to_string(), out.to_string(), String::new())];
+    for k in 2.. {
+        let config = format!("stage{k}.json");
+        if !Path::new(dest).join(&config).exists() {
+            break;
+        }
+        stages.push((config, format!("{out}-s{k}"), format!("stage{k}_")));
+    }
+    for (config, out, prefix) in &stages {
+        let config = format!("{dest}/{config}");
+        let mut train = dpod(&[
+            "train", "--task", "detect", "--config", &config, "--out", out,
+        ]);
+        run(train.args(extra))?;
+        for f in ["log.csv", "curves.png"] {
+            copy(
+                Path::new(out).join(f),
+                Path::new(dest).join(format!("{prefix}{f}")),
+            )?;
+        }
+    }
+    let last = &stages.last().expect("stage 1 at least").1;
+    for f in ["detector.safetensors", "validation.json"] {
+        copy(Path::new(last).join(f), Path::new(dest).join(f))?;
     }
     Ok(())
 }

@@ -969,6 +969,20 @@ mod tests {
             .pretrained_encoder
             .as_ref()
             .is_some_and(|e| e.ends_with("mobilenetv2_features.safetensors")));
+        // Stage 2 continues from stage 1's weights on table-plane scenes.
+        let p = p.with_file_name("stage2.json");
+        let c2 = DetectTrainConfig::load(&p).unwrap();
+        assert!(c2
+            .init_weights
+            .as_ref()
+            .is_some_and(|w| w.ends_with("train-lmo-detector/detector.safetensors")));
+        let table = c2.scenes.table.as_ref().expect("stage 2 has a table");
+        assert!(table
+            .textures
+            .as_ref()
+            .is_some_and(|t| t.ends_with("backgrounds/textures")));
+        assert_eq!(c2.objects, c.objects);
+        assert_eq!(c2.network, c.network);
     }
 
     #[test]
