@@ -9,7 +9,9 @@ use std::sync::Arc;
 use dpod_geometry::{DMat3, DVec3, Pose};
 use dpod_gpu::GpuContext;
 use dpod_mesh::{Mesh, Texture};
-use dpod_render::{Intrinsics, MeshStore, RenderInstance, RenderOptions, Renderer, View, NO_HIT};
+use dpod_render::{
+    Intrinsics, MeshStore, NocsFrame, RenderInstance, RenderOptions, Renderer, View, NO_HIT,
+};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -95,6 +97,22 @@ impl TableLayout {
 /// Tries per object to find a table position in the image, clear of the objects placed.
 const TABLE_PLACEMENT_TRIES: usize = 24;
 
+/// The side of the table top, mm: wide enough to reach the image's edges at the far end of
+/// the distance range.
+fn table_side(distance: (f64, f64)) -> f64 {
+    4.0 * distance.1
+}
+
+/// An object's render instance at `pose` (model frame to camera).
+fn instance(mesh: usize, pose: &Pose, nocs: Option<NocsFrame>) -> RenderInstance {
+    RenderInstance {
+        mesh,
+        rotation: pose.r_row_major(),
+        translation: pose.t.to_array(),
+        nocs,
+    }
+}
+
 /// A square table top of side `side` mm centred at the origin of the model's xy plane
 /// (normal +z), `texture` repeated every `tile` mm.
 fn table_mesh(side: f64, tile: f64, texture: Texture) -> Mesh {
@@ -164,12 +182,11 @@ impl SceneSampler {
         c.photometric
             .validate()
             .map_err(|e| SynthError::Config(format!("photometric: {e}")))?;
-        // Table meshes follow the models in the store: wide enough to reach the image's edges
-        // at the far end of the distance range, the repeat length drawn per texture.
+        // Table meshes follow the models in the store, the repeat length drawn per texture.
         let mut tables = Vec::new();
         if let Some(t) = &c.table {
             t.validate().map_err(SynthError::Config)?;
-            let side = 4.0 * c.distance.1;
+            let side = table_side(c.distance);
             let mut rng = ChaCha8Rng::seed_from_u64(0x7ab1e);
             for tex in &t.textures {
                 let tile = rng.random_range(t.tile.0..=t.tile.1);
@@ -254,12 +271,7 @@ impl SceneSampler {
                 DVec3::from_array(model.frame.min) + 0.5 * DVec3::from_array(model.frame.size);
             let target = DVec3::new((u - fk.cx) / fk.fx * z, (v - fk.cy) / fk.fy * z, z);
             let pose = Pose::new(rot, target - rot * centre);
-            view.instances.push(RenderInstance {
-                mesh: m,
-                rotation: pose.r_row_major(),
-                translation: pose.t.to_array(),
-                nocs: Some(model.frame),
-            });
+            view.instances.push(instance(m, &pose, Some(model.frame)));
         }
         view
     }
@@ -327,12 +339,7 @@ impl SceneSampler {
                 }
                 let rot = rotation(azimuth);
                 let pose = Pose::new(rot, foot - rot * bottom);
-                view.instances.push(RenderInstance {
-                    mesh: m,
-                    rotation: pose.r_row_major(),
-                    translation: pose.t.to_array(),
-                    nocs: Some(model.frame),
-                });
+                view.instances.push(instance(m, &pose, Some(model.frame)));
                 placed.push((foot, radius));
                 break;
             }
@@ -341,7 +348,7 @@ impl SceneSampler {
             let k = rng.random_range(0..table.textures.len());
             let rot = rotation(std::f64::consts::TAU * rng.random::<f64>());
             // The table's centre moves within a quarter of its side, so its edges show at times.
-            let side = 4.0 * c.distance.1;
+            let side = table_side(c.distance);
             let shift = rot
                 * DVec3::new(
                     rng.random_range(-0.25..0.25) * side,
@@ -349,12 +356,8 @@ impl SceneSampler {
                     0.0,
                 );
             let pose = Pose::new(rot, anchor + shift);
-            view.instances.push(RenderInstance {
-                mesh: self.models.len() + k,
-                rotation: pose.r_row_major(),
-                translation: pose.t.to_array(),
-                nocs: None,
-            });
+            view.instances
+                .push(instance(self.models.len() + k, &pose, None));
         }
     }
 

@@ -617,10 +617,12 @@ pub fn train_detector(
         supersample: cfg.scenes.supersample,
         photometric: cfg.scenes.photometric,
         rotations: cfg.scenes.rotations.prior(),
-        table: match &cfg.scenes.table {
-            Some(t) => Some(t.layout(cfg.seed)?),
-            None => None,
-        },
+        table: cfg
+            .scenes
+            .table
+            .as_ref()
+            .map(|t| t.layout(cfg.seed))
+            .transpose()?,
     };
     let tol = cfg.scenes.mesh_tolerance;
     let models = loaded
@@ -918,7 +920,9 @@ mod tests {
         assert!(t.validate().unwrap_err().contains("texture_count"));
     }
 
-    /// The shipped LM-O detector's config parses and validates (`cargo xtask train-lmo`).
+    /// `scenes.table.textures`: `texture_count` images of the folder (searched recursively),
+    /// the same ones for the same seed, shrunk to `TABLE_TEXTURE_SIZE`; an undecodable file is
+    /// named in the error.
     #[test]
     fn table_textures_are_drawn_by_the_seed_shrunk_and_bad_files_named() {
         let dir = std::env::temp_dir().join(format!("dpod-table-{}", std::process::id()));
@@ -957,6 +961,8 @@ mod tests {
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
+    /// The shipped LM-O detector's configs (stage 1 and stage 2) parse and validate
+    /// (`cargo xtask train-lmo`).
     #[test]
     fn the_shipped_lmo_detector_config_loads() {
         let p = Path::new(concat!(
