@@ -264,7 +264,11 @@ fn gradients_match_finite_differences() {
         grads
     );
     assert_eq!(grads.len(), views.len());
-    let h = 1e-3;
+    // A small step in f64: the distance to a triangle's nearest edge has kinks (where the
+    // nearest edge changes), and a step of 1e-3 mm straddled one for some random meshes,
+    // averaging two one-sided derivatives (a 2-4 % mismatch in one component); at 1e-5 the
+    // chance is a hundred times smaller and the round-off still far below the tolerance.
+    let h = 1e-5;
     for (vi, view) in views.iter().enumerate() {
         assert_eq!(grads[vi].len(), mesh.positions.len());
         let cam: Vec<[f64; 3]> = mesh
