@@ -538,7 +538,7 @@ pub fn run_synth_crops(args: &SynthCropsArgs) -> Result<()> {
             let models = dpod_train::run_models(cfg)?;
             let sampler = dpod_train::run_sampler(ctx.clone(), cfg, models)?;
             dpod::outputs::prepare_dir("--out", &args.out)?;
-            let modality = dpod_train::sampler_config(cfg).modality;
+            let modality = sampler.config.modality;
             (sampler, cfg.network.input_size as u32, modality)
         }
         None => (

@@ -56,4 +56,4 @@ pub use pose::Pose;
 pub use ransac::{RansacOptions, RansacResult};
 pub use symmetry::{ContinuousSymmetry, SymTransform, Symmetries};
 
-pub use glam::{DMat3, DVec2, DVec3};
+pub use glam::{DMat3, DQuat, DVec2, DVec3};

@@ -9,7 +9,7 @@ use std::sync::Arc;
 use dpod_cenet::{
     fill_holes_nearest, local_mean_subtract, CropTransform, IMAGENET_MEAN, IMAGENET_STD,
 };
-use dpod_geometry::{DMat3, DVec2, DVec3, Pose, Symmetries};
+use dpod_geometry::{DMat3, DQuat, DVec2, DVec3, Pose, Symmetries};
 use dpod_gpu::GpuContext;
 use dpod_mesh::Mesh;
 use dpod_render::{
@@ -19,9 +19,10 @@ use dpod_render::{
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use crate::scenes::{table_instance, table_meshes, TABLE_PLACEMENT_TRIES};
 use crate::{
     camera_resolution, photometric, random_rotation, Backgrounds, Photometric, RotationPrior,
-    SynthError,
+    SynthError, TableLayout,
 };
 
 /// Input modality of the crops.
@@ -34,6 +35,7 @@ pub enum Modality {
 }
 
 /// One object the sampler can draw.
+#[derive(Clone, Debug)]
 pub struct SynthModel {
     pub mesh: Mesh,
     /// NOCS frame (the `models_info.json` bounding box).
@@ -53,6 +55,17 @@ impl SynthModel {
             0,
         )
         .map(|s| s.mesh)
+    }
+
+    /// Standing on a table (`+z` up): the bottom centre of the NOCS box, where it meets the
+    /// table, and the radius of the box's footprint, mm.
+    pub(crate) fn footprint(&self) -> (DVec3, f64) {
+        let (lo, size) = (
+            DVec3::from_array(self.frame.min),
+            DVec3::from_array(self.frame.size),
+        );
+        let bottom = DVec3::new(lo.x + 0.5 * size.x, lo.y + 0.5 * size.y, lo.z);
+        (bottom, 0.5 * size.x.hypot(size.y))
     }
 }
 
@@ -89,7 +102,35 @@ pub struct CropSamplerConfig {
     /// resolution ([`camera_resolution`]), as a crop cut from a camera image is; otherwise
     /// they are rendered with the crop's detail.
     pub camera_resolution: bool,
+    /// Crops of the target standing on a textured table among other objects, as in LM-O's
+    /// scenes; `None`: every crop floats in front of a background photo.
+    pub table: Option<CropTable>,
 }
+
+/// Table crops (see [`TableLayout`]): the target stands upright on a table seen from the
+/// layout's elevation and roll (its rotation about the table's normal uniform; the config's
+/// `rotations` apply to the other crops), and up to `neighbours` of the other models stand on
+/// the table around it, turned at random, no closer than their footprints allow, so that they
+/// occlude it (or not) as the objects of a real scene do; the floating occluder of the other
+/// crops is not drawn. The table fills the crop below its far edge, the background photo
+/// above it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CropTable {
+    pub layout: TableLayout,
+    /// Fraction of the crops drawn on a table, in `[0, 1]`.
+    pub probability: f64,
+    /// A table crop has `0 ..= neighbours` other models (uniformly) standing around the target.
+    pub neighbours: usize,
+}
+
+/// A neighbour on the table stands this many times the sum of its and the target's
+/// footprint radii from the target at most (and at least [`MIN_TABLE_GAP`] times it), so
+/// that it shows in the crop and often in front of the target.
+const MAX_NEIGHBOUR_GAP: f64 = 2.0;
+/// The closest two objects' footprint centres come on the table, in units of the sum of their
+/// footprint radii (the footprint circles enclose the boxes' corners, so below 1 they may
+/// touch at the sides but the models, narrower than their boxes, seldom intersect).
+const MIN_TABLE_GAP: f64 = 0.6;
 
 /// The box a training crop is framed around before the jitter.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -133,6 +174,7 @@ impl Default for CropSamplerConfig {
             mesh_tolerance: 0.0,
             framing: CropFraming::Whole,
             camera_resolution: false,
+            table: None,
         }
     }
 }
@@ -173,6 +215,9 @@ struct Planned {
     /// The box jitter drawn: left, right, top and bottom sides' shifts as fractions of the
     /// box's width or height.
     jitter: [f64; 4],
+    /// The view's first `kept` instances (the target, and a table) stay when the others
+    /// (occluders) are dropped.
+    kept: usize,
 }
 
 /// `bbox` with `jitter` (see [`Planned::jitter`]) applied, each side at least 1 pixel.
@@ -341,10 +386,25 @@ impl CropSampler {
                     .collect::<Result<_, _>>()
             })
             .transpose()?;
-        let refs: Vec<&Mesh> = match &simplified {
+        // Table meshes follow the models in the store, the repeat length drawn per texture.
+        let mut tables = Vec::new();
+        if let Some(t) = &config.table {
+            t.layout
+                .validate()
+                .map_err(|e| SynthError::Config(format!("table: {e}")))?;
+            if !(0.0..=1.0).contains(&t.probability) {
+                return Err(SynthError::Config(format!(
+                    "table probability must be in [0, 1], not {}",
+                    t.probability
+                )));
+            }
+            tables = table_meshes(&t.layout, config.distance);
+        }
+        let models_refs: Vec<&Mesh> = match &simplified {
             Some(meshes) => meshes.iter().collect(),
             None => models.iter().map(|m| &m.mesh).collect(),
         };
+        let refs: Vec<&Mesh> = models_refs.into_iter().chain(tables.iter()).collect();
         let store = MeshStore::new(&ctx, &refs)?;
         Ok(Self {
             renderer: Renderer::new(ctx),
@@ -372,18 +432,54 @@ impl CropSampler {
             cfg.targets[rng.random_range(0..cfg.targets.len())]
         };
         let m = &self.models[model];
-        let rot = DMat3::from_cols_array(&cfg.rotations.sample(rng)).transpose();
+        // A table crop draws its camera above the table and the target's azimuth on it.
+        let on_table = cfg
+            .table
+            .as_ref()
+            .filter(|t| rng.random_bool(t.probability));
+        let (drawn_rot, table_camera) = match on_table {
+            Some(t) => {
+                let camera = t.layout.draw_camera(rng);
+                let azimuth = std::f64::consts::TAU * rng.random::<f64>();
+                (DMat3::IDENTITY, Some((camera, azimuth)))
+            }
+            None => (
+                DMat3::from_cols_array(&cfg.rotations.sample(rng)).transpose(),
+                None,
+            ),
+        };
         let z = rng.random_range(cfg.distance.0..=cfg.distance.1);
         let (w, h) = cfg.image_size;
         let u = rng.random_range(0.2..0.8) * w as f64;
         let v = rng.random_range(0.2..0.8) * h as f64;
         let target = DVec3::new((u - k.cx) / k.fx * z, (v - k.cy) / k.fy * z, z);
-        let pose = Pose::new(rot, target - rot * Self::centre(m));
+        // The table's elevation is that of the line of sight to the target (the optical axis
+        // turned onto it), so the camera stays above the table wherever the target is.
+        let table_rotation = table_camera.map(|(camera, azimuth)| {
+            let toward = DMat3::from_quat(DQuat::from_rotation_arc(DVec3::Z, target.normalize()));
+            (move |a: f64| toward * camera(a), azimuth)
+        });
+        let rot = table_rotation
+            .as_ref()
+            .map_or(drawn_rot, |(rotation, azimuth)| rotation(*azimuth));
+        let drawn = Pose::new(rot, target - rot * Self::centre(m));
         // NOCS targets come from the disambiguated pose, which renders the same image.
-        let pose = m.symmetries.canonical_pose(&pose);
+        let pose = m.symmetries.canonical_pose(&drawn);
         let bbox = tight_box(&m.mesh, &pose, &k);
         let j = cfg.box_jitter;
         let jitter: [f64; 4] = std::array::from_fn(|_| rng.random_range(-j..=j));
+        // A table crop's other instances: the table (where it has textures), then neighbours.
+        let (table_instances, kept) = match (on_table, &table_rotation) {
+            (Some(table), Some((rotation, _))) => (
+                self.plan_table(table, rotation, model, &drawn, rng),
+                1 + usize::from(!table.layout.textures.is_empty()),
+            ),
+            _ => (Vec::new(), 1),
+        };
+        let occluded = match on_table {
+            Some(_) => table_instances.len() + 1 > kept,
+            None => occluded,
+        };
         // An occluded target framed by its visible box is first rendered around its whole
         // box, unjittered, so that every visible pixel is inside the crop.
         let bbox = if occluded && cfg.framing == CropFraming::Visible {
@@ -397,7 +493,9 @@ impl CropSampler {
         let mut view = View::new(Intrinsics { fx, fy, cx, cy }, cfg.size, cfg.size);
         view.light = random_light(rng);
         view.instances.push(instance(model, m, &pose));
-        if occluded {
+        if on_table.is_some() {
+            view.instances.extend(table_instances);
+        } else if occluded {
             // Another object in front, shifted sideways by 0.4–0.9 of the target's radius.
             let o = rng.random_range(0..self.models.len());
             let om = &self.models[o];
@@ -420,7 +518,67 @@ impl CropSampler {
             crop,
             view,
             jitter,
+            kept,
         }
+    }
+
+    /// The instances of a table crop after its target (standing at `pose`, as drawn before
+    /// its symmetry is disambiguated; `rotation` stands a model on the table): the table
+    /// through the target's footprint (where the layout has textures), then up to
+    /// `table.neighbours` other models standing around it.
+    fn plan_table(
+        &self,
+        table: &CropTable,
+        rotation: &impl Fn(f64) -> DMat3,
+        model: usize,
+        pose: &Pose,
+        rng: &mut ChaCha8Rng,
+    ) -> Vec<RenderInstance> {
+        let mut instances = Vec::new();
+        let (bottom, radius) = self.models[model].footprint();
+        let foot = pose.transform_point(bottom);
+        // The table's axes in the camera: every azimuth's model x and y span the plane.
+        let (ax, ay) = (pose.r * DVec3::X, pose.r * DVec3::Y);
+        let layout = &table.layout;
+        if !layout.textures.is_empty() {
+            instances.push(table_instance(
+                layout,
+                self.config.distance,
+                rotation,
+                foot,
+                self.models.len(),
+                rng,
+            ));
+        }
+        let others: Vec<usize> = (0..self.models.len()).filter(|&o| o != model).collect();
+        if others.is_empty() {
+            return instances;
+        }
+        let mut placed = vec![(foot, radius)];
+        for _ in 0..rng.random_range(0..=table.neighbours) {
+            let o = others[rng.random_range(0..others.len())];
+            let om = &self.models[o];
+            let (obottom, oradius) = om.footprint();
+            for _ in 0..TABLE_PLACEMENT_TRIES {
+                let a = rng.random_range(0.0..std::f64::consts::TAU);
+                let gap = rng.random_range(MIN_TABLE_GAP..MAX_NEIGHBOUR_GAP) * (radius + oradius);
+                let at = foot + gap * (a.cos() * ax + a.sin() * ay);
+                let azimuth = std::f64::consts::TAU * rng.random::<f64>();
+                // In front of the camera, and not inside an object placed.
+                if at.z < 0.5 * self.config.distance.0
+                    || placed
+                        .iter()
+                        .any(|(p, q)| (at - *p).length() < MIN_TABLE_GAP * (oradius + q))
+                {
+                    continue;
+                }
+                let orot = rotation(azimuth);
+                instances.push(instance(o, om, &Pose::new(orot, at - orot * obottom)));
+                placed.push((at, oradius));
+                break;
+            }
+        }
+        instances
     }
 
     /// [`CropFraming::Visible`]: each target still occluded is rendered again through a crop
@@ -434,7 +592,7 @@ impl CropSampler {
         let k = cfg.intrinsics;
         let mut again = Vec::new();
         for (i, plan) in plans.iter_mut().enumerate() {
-            if plan.view.instances.len() < 2 {
+            if plan.view.instances.len() <= plan.kept {
                 continue;
             }
             let stats = images[i].instance_stats(0);
@@ -500,12 +658,13 @@ impl CropSampler {
                 let im = &images[i];
                 let visible = im.instance.iter().filter(|&&v| v == 0).count();
                 let full = (0..im.pixel_count()).filter(|&p| im.covers(p, 0)).count();
-                plans[i].view.instances.len() > 1
+                plans[i].view.instances.len() > plans[i].kept
                     && (visible as f64) < (1.0 - cfg.max_occlusion) * full as f64
             })
             .collect();
         for &i in &redo {
-            plans[i].view.instances.truncate(1);
+            let kept = plans[i].kept;
+            plans[i].view.instances.truncate(kept);
         }
         self.render_again(&plans, &mut images, &redo)?;
         if cfg.framing == CropFraming::Visible {

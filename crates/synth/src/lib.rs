@@ -11,7 +11,7 @@ mod scenes;
 pub use augment::{camera_resolution, photometric, Photometric};
 pub use backgrounds::{list_images, photo_background, procedural_background, Backgrounds};
 pub use crops::{
-    CropFraming, CropSample, CropSampler, CropSamplerConfig, Modality, SynthModel,
+    CropFraming, CropSample, CropSampler, CropSamplerConfig, CropTable, Modality, SynthModel,
     CROP_MESH_COLOR_TOLERANCE, DEFAULT_CROP_MESH_TOLERANCE,
 };
 pub use rotation::{random_rotation, view_sphere_rotation, RotationPrior};

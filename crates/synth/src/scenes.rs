@@ -51,6 +51,9 @@ pub struct SceneSamplerConfig {
     pub rotations: RotationPrior,
     /// Objects standing on a table plane instead of at independent poses.
     pub table: Option<TableLayout>,
+    /// Up to this many (`0 ..=`, uniformly) clutter models per image (see
+    /// [`SceneSampler::with_clutter`]), placed as the labelled objects are and never labelled.
+    pub max_clutter: usize,
 }
 
 /// Objects standing on a table (paper, "Data Preparation": the training poses should cover
@@ -74,7 +77,9 @@ pub struct TableLayout {
 }
 
 impl TableLayout {
-    fn validate(&self) -> Result<(), String> {
+    /// Checks the ranges: `0 <= low <= high <= 90` degrees of elevation, a roll within
+    /// `0..=180`, `0 < low <= high` (finite) tile lengths.
+    pub fn validate(&self) -> Result<(), String> {
         let (lo, hi) = self.elevation;
         if !(0.0..=90.0).contains(&lo) || !(0.0..=90.0).contains(&hi) || lo > hi {
             return Err(format!(
@@ -92,10 +97,27 @@ impl TableLayout {
         }
         Ok(())
     }
+
+    /// One camera elevation (uniform in its sine, as [`RotationPrior::ViewSphere`] draws it)
+    /// and roll, radians; `rotation(azimuth)` of the returned closure stands an object on the
+    /// table turned by `azimuth` (model to camera, so the table's normal is its `+z`).
+    pub(crate) fn draw_camera(&self, rng: &mut impl Rng) -> impl Fn(f64) -> DMat3 {
+        let (s0, s1) = (
+            self.elevation.0.to_radians().sin(),
+            self.elevation.1.to_radians().sin(),
+        );
+        let elevation = (s0 + (s1 - s0) * rng.random::<f64>())
+            .clamp(-1.0, 1.0)
+            .asin();
+        let roll = self.roll.to_radians() * (2.0 * rng.random::<f64>() - 1.0);
+        move |azimuth: f64| {
+            DMat3::from_cols_array(&view_sphere_rotation(elevation, azimuth, roll)).transpose()
+        }
+    }
 }
 
 /// Tries per object to find a table position in the image, clear of the objects placed.
-const TABLE_PLACEMENT_TRIES: usize = 24;
+pub(crate) const TABLE_PLACEMENT_TRIES: usize = 24;
 
 /// The side of the table top, mm: wide enough to reach the image's edges at the far end of
 /// the distance range.
@@ -111,6 +133,44 @@ fn instance(mesh: usize, pose: &Pose, nocs: Option<NocsFrame>) -> RenderInstance
         translation: pose.t.to_array(),
         nocs,
     }
+}
+
+/// One table top per texture of `layout`, wide enough for `distance` ([`table_side`]), the
+/// repeat length of each drawn from a fixed seed.
+pub(crate) fn table_meshes(layout: &TableLayout, distance: (f64, f64)) -> Vec<Mesh> {
+    let side = table_side(distance);
+    let mut rng = ChaCha8Rng::seed_from_u64(0x7ab1e);
+    layout
+        .textures
+        .iter()
+        .map(|tex| {
+            let tile = rng.random_range(layout.tile.0..=layout.tile.1);
+            table_mesh(side, tile, tex.clone())
+        })
+        .collect()
+}
+
+/// The render instance of one of `layout`'s table tops (store indices from `first_table`,
+/// one drawn), lying in the plane through `through` that `rotation` stands objects on, turned
+/// at random and shifted within a quarter of its side so that its edges show at times.
+pub(crate) fn table_instance(
+    layout: &TableLayout,
+    distance: (f64, f64),
+    rotation: &impl Fn(f64) -> DMat3,
+    through: DVec3,
+    first_table: usize,
+    rng: &mut impl Rng,
+) -> RenderInstance {
+    let k = rng.random_range(0..layout.textures.len());
+    let rot = rotation(std::f64::consts::TAU * rng.random::<f64>());
+    let side = table_side(distance);
+    let shift = rot
+        * DVec3::new(
+            rng.random_range(-0.25..0.25) * side,
+            rng.random_range(-0.25..0.25) * side,
+            0.0,
+        );
+    instance(first_table + k, &Pose::new(rot, through + shift), None)
 }
 
 /// A square table top of side `side` mm centred at the origin of the model's xy plane
@@ -147,19 +207,43 @@ pub struct SceneSampler {
     renderer: Renderer,
     store: MeshStore,
     models: Vec<SynthModel>,
+    /// Models that are drawn but never labelled; in the store after `models`.
+    clutter: Vec<SynthModel>,
     backgrounds: Backgrounds,
     pub config: SceneSamplerConfig,
 }
 
 impl SceneSampler {
+    /// A sampler of `models` (labelled by their index) without clutter.
     pub fn new(
         ctx: Arc<GpuContext>,
         models: Vec<SynthModel>,
         backgrounds: Backgrounds,
         config: SceneSamplerConfig,
     ) -> Result<Self, SynthError> {
+        Self::with_clutter(ctx, models, Vec::new(), backgrounds, config)
+    }
+
+    /// A sampler of `models` with `clutter`: other objects (e.g. another dataset's models,
+    /// recoloured) that appear in the images as a real scene's other objects do, standing on
+    /// the table or at random poses like the labelled ones, occluding and occluded, but never
+    /// labelled, so that the detector learns not to fire on them (`config.max_clutter` per
+    /// image).
+    pub fn with_clutter(
+        ctx: Arc<GpuContext>,
+        models: Vec<SynthModel>,
+        clutter: Vec<SynthModel>,
+        backgrounds: Backgrounds,
+        config: SceneSamplerConfig,
+    ) -> Result<Self, SynthError> {
         if models.is_empty() {
             return Err(SynthError::Config("no models".into()));
+        }
+        if config.max_clutter > 0 && clutter.is_empty() {
+            return Err(SynthError::Config(format!(
+                "max_clutter {} without clutter models",
+                config.max_clutter
+            )));
         }
         let c = &config;
         check_ranges(
@@ -186,15 +270,11 @@ impl SceneSampler {
         let mut tables = Vec::new();
         if let Some(t) = &c.table {
             t.validate().map_err(SynthError::Config)?;
-            let side = table_side(c.distance);
-            let mut rng = ChaCha8Rng::seed_from_u64(0x7ab1e);
-            for tex in &t.textures {
-                let tile = rng.random_range(t.tile.0..=t.tile.1);
-                tables.push(table_mesh(side, tile, tex.clone()));
-            }
+            tables = table_meshes(t, c.distance);
         }
         let refs: Vec<&Mesh> = models
             .iter()
+            .chain(clutter.iter())
             .map(|m| &m.mesh)
             .chain(tables.iter())
             .collect();
@@ -203,6 +283,7 @@ impl SceneSampler {
             renderer: Renderer::new(ctx),
             store,
             models,
+            clutter,
             backgrounds,
             config,
         })
@@ -255,6 +336,14 @@ impl SceneSampler {
             order.truncate(count);
             order
         };
+        // Clutter follows the labelled objects, as store indices after the models'.
+        let mut picked = picked;
+        if c.max_clutter > 0 {
+            let n = self.models.len();
+            for _ in 0..rng.random_range(0..=c.max_clutter) {
+                picked.push(n + rng.random_range(0..self.clutter.len()));
+            }
+        }
         if let Some(table) = &c.table {
             self.plan_table(table, picked, &mut view, rng);
             return view;
@@ -262,7 +351,7 @@ impl SceneSampler {
         let fk = c.intrinsics;
         let (w, h) = (c.image_size.0 as f64, c.image_size.1 as f64);
         for m in picked {
-            let model = &self.models[m];
+            let model = self.model(m);
             let rot = DMat3::from_cols_array(&c.rotations.sample(rng)).transpose();
             let z = rng.random_range(c.distance.0..=c.distance.1);
             let u = rng.random_range(0.05..0.95) * w;
@@ -276,6 +365,13 @@ impl SceneSampler {
         view
     }
 
+    /// The model of store index `m`: a labelled model or clutter.
+    fn model(&self, m: usize) -> &SynthModel {
+        self.models
+            .get(m)
+            .unwrap_or_else(|| &self.clutter[m - self.models.len()])
+    }
+
     /// Places `picked` on a table (see [`TableLayout`]) and, with textures, the table itself
     /// as the view's last instance. Objects without a free position are left out.
     fn plan_table(
@@ -286,17 +382,7 @@ impl SceneSampler {
         rng: &mut ChaCha8Rng,
     ) {
         let c = &self.config;
-        let (s0, s1) = (
-            table.elevation.0.to_radians().sin(),
-            table.elevation.1.to_radians().sin(),
-        );
-        let elevation = (s0 + (s1 - s0) * rng.random::<f64>())
-            .clamp(-1.0, 1.0)
-            .asin();
-        let roll = table.roll.to_radians() * (2.0 * rng.random::<f64>() - 1.0);
-        let rotation = |azimuth: f64| {
-            DMat3::from_cols_array(&view_sphere_rotation(elevation, azimuth, roll)).transpose()
-        };
+        let rotation = table.draw_camera(rng);
         // The table's normal in the camera (every azimuth gives the same).
         let normal = rotation(0.0) * DVec3::Z;
         let fk = c.intrinsics;
@@ -311,13 +397,8 @@ impl SceneSampler {
         let height = normal.dot(anchor);
         let mut placed: Vec<(DVec3, f64)> = Vec::new();
         for m in picked {
-            let model = &self.models[m];
-            let (lo, size) = (
-                DVec3::from_array(model.frame.min),
-                DVec3::from_array(model.frame.size),
-            );
-            let radius = 0.5 * size.x.hypot(size.y);
-            let bottom = DVec3::new(lo.x + 0.5 * size.x, lo.y + 0.5 * size.y, lo.z);
+            let model = self.model(m);
+            let (bottom, radius) = model.footprint();
             for _ in 0..TABLE_PLACEMENT_TRIES {
                 let r = ray(
                     rng.random_range(0.05..0.95) * w,
@@ -345,19 +426,15 @@ impl SceneSampler {
             }
         }
         if !table.textures.is_empty() {
-            let k = rng.random_range(0..table.textures.len());
-            let rot = rotation(std::f64::consts::TAU * rng.random::<f64>());
-            // The table's centre moves within a quarter of its side, so its edges show at times.
-            let side = table_side(c.distance);
-            let shift = rot
-                * DVec3::new(
-                    rng.random_range(-0.25..0.25) * side,
-                    rng.random_range(-0.25..0.25) * side,
-                    0.0,
-                );
-            let pose = Pose::new(rot, anchor + shift);
-            view.instances
-                .push(instance(self.models.len() + k, &pose, None));
+            let first_table = self.models.len() + self.clutter.len();
+            view.instances.push(table_instance(
+                table,
+                c.distance,
+                &rotation,
+                anchor,
+                first_table,
+                rng,
+            ));
         }
     }
 
@@ -425,7 +502,7 @@ impl SceneSampler {
             let mut boxes = Vec::new();
             let mut ignore = Vec::new();
             let mut poses = Vec::new();
-            // The models' instances (a table, drawn last, is background).
+            // The models' instances (clutter and a table, drawn after them, are not labelled).
             let objects = view.instances.iter().take_while(|i| i.mesh < n_models);
             for (k, inst) in objects.enumerate() {
                 poses.push((

@@ -1,11 +1,14 @@
 //! Training crops: targets agree with the geometry, samples are deterministic per index, both
-//! modalities produce finite inputs, and view-sphere rotations stay within their bounds.
+//! modalities produce finite inputs, view-sphere rotations stay within their bounds, and table
+//! crops stand the target on a drawn table, seen within the elevation bounds, with neighbours
+//! that occlude it within the occlusion bound.
 mod common;
 
-use common::model;
+use common::{checker, model};
 use dpod_geometry::{DVec2, DVec3};
 use dpod_synth::{
-    Backgrounds, CropFraming, CropSample, CropSampler, CropSamplerConfig, Modality, RotationPrior,
+    Backgrounds, CropFraming, CropSample, CropSampler, CropSamplerConfig, CropTable, Modality,
+    Photometric, RotationPrior, TableLayout,
 };
 
 fn sampler(modality: Modality) -> CropSampler {
@@ -275,4 +278,122 @@ fn camera_resolution_and_white_balance_change_only_the_pixels() {
         assert!(a.crop.scale >= 1.0, "sample {i}: scale {}", a.crop.scale);
         assert_eq!(a, b, "sample {i}");
     }
+}
+
+/// A table of light and dark magenta squares (green 0, red = blue, whatever the grey light:
+/// its pixels are told from the procedural backgrounds').
+fn table_config(neighbours: usize, framing: CropFraming) -> CropSamplerConfig {
+    CropSamplerConfig {
+        size: 64,
+        photometric: Photometric::NONE,
+        framing,
+        table: Some(CropTable {
+            layout: TableLayout {
+                elevation: (15.0, 60.0),
+                roll: 30.0,
+                textures: vec![checker(16, [255, 0, 255], [128, 0, 128])],
+                tile: (100.0, 300.0),
+            },
+            probability: 1.0,
+            neighbours,
+        }),
+        ..Default::default()
+    }
+}
+
+#[test]
+fn table_crops_stand_the_target_on_the_table_within_the_elevation_bounds() {
+    let ctx = dpod_gpu::GpuContext::shared().expect("a GPU adapter (lavapipe in CI) is required");
+    let cfg = table_config(3, CropFraming::Visible);
+    let mut s =
+        CropSampler::new(ctx, vec![model(), model()], Backgrounds::procedural(), cfg).unwrap();
+    let samples = s.sample(11, 0, 24).unwrap();
+    check_nocs_reprojection(&s, &samples);
+    let frame = model().frame;
+    let (lo, size) = (DVec3::from_array(frame.min), DVec3::from_array(frame.size));
+    let centre = lo + 0.5 * size;
+    let bottom = DVec3::new(centre.x, centre.y, lo.z);
+    let mut tabled = 0;
+    for (i, smp) in samples.iter().enumerate() {
+        // The line of sight to the box centre, in model coordinates, meets the table's plane
+        // (the model's xy plane) at the drawn elevation.
+        let sight = smp.pose.r.transpose() * smp.pose.transform_point(centre).normalize();
+        let elevation = (-sight.z).asin().to_degrees();
+        assert!(
+            (15.0 - 1e-6..=60.0 + 1e-6).contains(&elevation),
+            "sample {i}: elevation {elevation}"
+        );
+        // The camera is above the table through the box's bottom.
+        let normal = smp.pose.r * DVec3::Z;
+        let height = -normal.dot(smp.pose.transform_point(bottom));
+        assert!(
+            height > 0.0,
+            "sample {i}: camera {height} mm above the table"
+        );
+        // The table fills much of what is not the target: magenta, R = B, G = 0.
+        let table_pixels = (0..64 * 64)
+            .filter(|&p| !smp.mask[p])
+            .filter(|&p| {
+                let c = &smp.rgb[p * 3..p * 3 + 3];
+                c[1] == 0 && c[0] > 10 && c[0].abs_diff(c[2]) <= 1
+            })
+            .count();
+        let background = smp.mask.iter().filter(|&&m| !m).count();
+        if table_pixels * 4 >= background {
+            tabled += 1;
+        }
+    }
+    assert!(
+        tabled >= 20,
+        "the table fills a quarter of only {tabled} of 24 crops"
+    );
+}
+
+#[test]
+fn table_neighbours_occlude_the_target_within_the_occlusion_bound() {
+    let ctx = dpod_gpu::GpuContext::shared().expect("a GPU adapter (lavapipe in CI) is required");
+    // Whole-box framing: the crops of both samplers are the same for the same index (the
+    // neighbours are drawn after the pose and the box jitter).
+    let mut alone = CropSampler::new(
+        ctx.clone(),
+        vec![model(), model()],
+        Backgrounds::procedural(),
+        table_config(0, CropFraming::Whole),
+    )
+    .unwrap();
+    let mut crowded = CropSampler::new(
+        ctx,
+        vec![model(), model()],
+        Backgrounds::procedural(),
+        table_config(3, CropFraming::Whole),
+    )
+    .unwrap();
+    let max_occlusion = crowded.config.max_occlusion;
+    let (a, c) = (
+        alone.sample(4, 0, 32).unwrap(),
+        crowded.sample(4, 0, 32).unwrap(),
+    );
+    let mut occluded = 0;
+    for (i, (a, c)) in a.iter().zip(&c).enumerate() {
+        assert_eq!(a.pose, c.pose, "sample {i}");
+        assert_eq!(a.crop, c.crop, "sample {i}");
+        let full = a.mask.iter().filter(|&&m| m).count();
+        let visible = c.mask.iter().filter(|&&m| m).count();
+        // Neighbours only hide target pixels, never add any.
+        assert!(
+            a.mask.iter().zip(&c.mask).all(|(&a, &c)| a || !c),
+            "sample {i}: a neighbour added target pixels"
+        );
+        assert!(
+            visible as f64 >= (1.0 - max_occlusion) * full as f64 - 1.0,
+            "sample {i}: {visible} of {full} pixels visible"
+        );
+        if visible < full {
+            occluded += 1;
+        }
+    }
+    assert!(
+        (2..32).contains(&occluded),
+        "{occluded} of 32 targets occluded by their neighbours"
+    );
 }

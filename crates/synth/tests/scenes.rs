@@ -1,31 +1,16 @@
 //! Detector scenes with a table layout: every object stands upright on one plane (its +z the
 //! plane's normal, the bottom of its box on the plane), within the distance range, the table
-//! is drawn (and never labelled), and the samples depend only on the seed and index.
+//! is drawn (and never labelled), the samples depend only on the seed and index, and clutter
+//! is drawn but never labelled.
 mod common;
 
-use common::model;
+use common::{checker, model};
 use dpod_geometry::{DMat3, DVec3};
 use dpod_mesh::Texture;
 use dpod_render::Intrinsics;
 use dpod_synth::{
     Backgrounds, Photometric, RotationPrior, SceneSampler, SceneSamplerConfig, TableLayout,
 };
-
-/// A checkerboard of two colours, `n × n` texels.
-fn checker(n: u32, a: [u8; 3], b: [u8; 3]) -> Texture {
-    let mut rgba = Vec::new();
-    for y in 0..n {
-        for x in 0..n {
-            let c = if (x / 4 + y / 4) % 2 == 0 { a } else { b };
-            rgba.extend_from_slice(&[c[0], c[1], c[2], 255]);
-        }
-    }
-    Texture {
-        width: n,
-        height: n,
-        rgba,
-    }
-}
 
 fn config(table: Option<TableLayout>) -> SceneSamplerConfig {
     SceneSamplerConfig {
@@ -48,6 +33,7 @@ fn config(table: Option<TableLayout>) -> SceneSamplerConfig {
         photometric: Photometric::NONE,
         rotations: RotationPrior::Uniform,
         table,
+        max_clutter: 0,
     }
 }
 
@@ -176,4 +162,53 @@ fn invalid_table_layouts_are_refused() {
         let err = sampler(Some(bad.clone())).err().expect("refused");
         assert!(err.to_string().contains("table"), "{bad:?}: {err}");
     }
+}
+
+#[test]
+fn clutter_is_drawn_on_the_table_but_never_labelled() {
+    // Pure red cubes as clutter against the procedural backgrounds and no table texture:
+    // where one shows, the image is red (G = B = 0 under the grey light).
+    let ctx = dpod_gpu::GpuContext::shared().expect("a GPU adapter (lavapipe in CI) is required");
+    let cube = dpod_mesh::primitives::cuboid([0.0, 0.0, 40.0], [40.0, 40.0, 40.0], [1.0, 0.0, 0.0]);
+    let info = dpod_mesh::ModelInfo::from_mesh(&cube);
+    let clutter = dpod_synth::SynthModel {
+        mesh: cube,
+        frame: dpod_render::NocsFrame {
+            min: info.min,
+            size: info.size,
+        },
+        symmetries: dpod_geometry::Symmetries::none(),
+    };
+    let cfg = SceneSamplerConfig {
+        max_clutter: 3,
+        ..config(Some(layout(Vec::new())))
+    };
+    let mut s = SceneSampler::with_clutter(
+        ctx.clone(),
+        vec![model()],
+        vec![clutter],
+        Backgrounds::procedural(),
+        cfg.clone(),
+    )
+    .unwrap();
+    let samples = s.sample(9, 0, 8).unwrap();
+    let red = |rgb: &[u8]| {
+        rgb.chunks_exact(3)
+            .filter(|p| p[0] > 20 && p[1] == 0 && p[2] == 0)
+            .count()
+    };
+    let with_red = samples.iter().filter(|smp| red(&smp.rgb) > 20).count();
+    assert!(with_red >= 3, "clutter shows in {with_red} of 8 images");
+    for (i, smp) in samples.iter().enumerate() {
+        // Only the one model is labelled or reported.
+        assert!(smp.boxes.iter().all(|(m, _)| *m == 0), "image {i}");
+        assert!(smp.poses.iter().all(|(m, _)| *m == 0), "image {i}");
+    }
+    assert_eq!(s.sample(9, 0, 8).unwrap(), samples);
+    // Clutter asked for without clutter models is refused.
+    let err = SceneSampler::new(ctx, vec![model()], Backgrounds::procedural(), cfg)
+        .err()
+        .expect("max_clutter without clutter")
+        .to_string();
+    assert!(err.contains("max_clutter"), "{err}");
 }

@@ -67,6 +67,44 @@ pub struct SamplerConfig {
     /// from a camera image is). Default false.
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub camera_resolution: bool,
+    /// Crops of the target standing on a textured table among the other models
+    /// ([`CropTableConfig`], `dpod_synth::CropTable`); absent (the default): none.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub table: Option<CropTableConfig>,
+}
+
+/// `sampler.table`: crops on a table; the table itself is given as the detector's
+/// `scenes.table` is (`layout`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CropTableConfig {
+    /// Elevation, roll, textures, texture_count and tile, with the detector's defaults.
+    pub layout: crate::detect::TableConfig,
+    /// Fraction of the crops drawn on the table (default 1).
+    #[serde(default = "default_table_probability")]
+    pub probability: f64,
+    /// At most this many other models stand around the target (default 3).
+    #[serde(default = "default_table_neighbours")]
+    pub neighbours: usize,
+}
+
+fn default_table_probability() -> f64 {
+    1.0
+}
+
+fn default_table_neighbours() -> usize {
+    3
+}
+
+impl CropTableConfig {
+    /// The sampler's table, its textures drawn by `seed` and loaded.
+    pub fn table(&self, seed: u64) -> Result<dpod_synth::CropTable, TrainError> {
+        Ok(dpod_synth::CropTable {
+            layout: self.layout.layout(seed)?,
+            probability: self.probability,
+            neighbours: self.neighbours,
+        })
+    }
 }
 
 /// The config-file form of [`dpod_synth::CropFraming`].
@@ -141,6 +179,7 @@ impl Default for SamplerConfig {
             framing: FramingConfig::Whole,
             photometric: dpod_synth::Photometric::default(),
             camera_resolution: false,
+            table: None,
         }
     }
 }
@@ -285,6 +324,14 @@ impl TrainConfig {
         if let Some(p) = &mut cfg.backgrounds {
             fix(p);
         }
+        if let Some(p) = cfg
+            .sampler
+            .table
+            .as_mut()
+            .and_then(|t| t.layout.textures.as_mut())
+        {
+            fix(p);
+        }
         cfg.validate()
             .map_err(|e| TrainError::Config(format!("{}: {e}", path.display())))?;
         Ok(cfg)
@@ -345,6 +392,15 @@ impl TrainConfig {
         s.photometric
             .validate()
             .map_err(|e| format!("sampler.photometric.{e}"))?;
+        if let Some(t) = &s.table {
+            t.layout.validate("sampler.table.layout")?;
+            if !(0.0..=1.0).contains(&t.probability) {
+                return Err(format!(
+                    "sampler.table.probability must be in [0, 1], not {}",
+                    t.probability
+                ));
+            }
+        }
         if self.network.in_channels != 1 && self.network.in_channels != 3 {
             return Err(format!(
                 "network.in_channels {} must be 3 (RGB) or 1 (depth)",
@@ -479,6 +535,56 @@ mod tests {
         assert_eq!(back.sampler.framing, FramingConfig::Visible);
         let bad = json.replace(r#""framing":"visible""#, r#""framing":"tight""#);
         assert!(serde_json::from_str::<TrainConfig>(&bad).is_err());
+    }
+
+    #[test]
+    fn table_crops_parse_with_their_defaults_and_bad_ranges_are_refused() {
+        let mut c = cfg();
+        // Configs of earlier builds (no "table") keep their serialisation.
+        let json = serde_json::to_string(&c).unwrap();
+        assert!(!json.contains("table"));
+        let given = json.replace(
+            r#""sampler":{"#,
+            r#""sampler":{"table":{"layout":{"elevation":[5,85],"roll":45,"textures":"t"}},"#,
+        );
+        let back: TrainConfig = serde_json::from_str(&given).unwrap();
+        let t = back.sampler.table.clone().expect("a table");
+        assert_eq!(
+            (
+                t.layout.texture_count,
+                t.layout.tile,
+                t.probability,
+                t.neighbours
+            ),
+            (32, [150.0, 600.0], 1.0, 3)
+        );
+        assert_eq!(t.layout.textures.as_deref(), Some(Path::new("t")));
+        assert!(back.validate().is_ok());
+        for typo in [
+            given.replace(r#""roll":45"#, r#""rol":45"#),
+            given.replace(r#""layout""#, r#""layuot""#),
+        ] {
+            assert!(
+                serde_json::from_str::<TrainConfig>(&typo).is_err(),
+                "{typo}"
+            );
+        }
+        c.sampler.table = Some(CropTableConfig {
+            probability: 1.5,
+            ..t.clone()
+        });
+        assert!(c
+            .validate()
+            .unwrap_err()
+            .contains("sampler.table.probability"));
+        let mut bad = t.clone();
+        bad.layout.elevation = [60.0, 10.0];
+        c.sampler.table = Some(bad);
+        assert!(c.validate().unwrap_err().contains("sampler.table.layout"));
+        let mut bad = t;
+        bad.layout.texture_count = 0;
+        c.sampler.table = Some(bad);
+        assert!(c.validate().unwrap_err().contains("texture_count"));
     }
 
     #[test]

@@ -55,10 +55,10 @@ pub(crate) fn model_ids(dir: &Path) -> Result<Vec<u32>, TrainError> {
     dpod_mesh::model_ids(dir).map_err(|e| TrainError::io(dir, e))
 }
 
-/// The crop sampler settings of a run.
-pub fn sampler_config(cfg: &TrainConfig) -> CropSamplerConfig {
+/// The crop sampler settings of a run, the table's textures (if any) loaded.
+pub fn sampler_config(cfg: &TrainConfig) -> Result<CropSamplerConfig, TrainError> {
     let s = &cfg.sampler;
-    CropSamplerConfig {
+    Ok(CropSamplerConfig {
         size: cfg.network.input_size as u32,
         intrinsics: Intrinsics {
             fx: s.camera.fx,
@@ -83,7 +83,8 @@ pub fn sampler_config(cfg: &TrainConfig) -> CropSamplerConfig {
         framing: s.framing.framing(),
         photometric: s.photometric,
         camera_resolution: s.camera_resolution,
-    }
+        table: s.table.as_ref().map(|t| t.table(cfg.seed)).transpose()?,
+    })
 }
 
 /// The crops of one training step laid out as [`dpod_cenet::TrainableCenet::train_step`] takes

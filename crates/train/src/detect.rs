@@ -77,6 +77,89 @@ pub struct SceneConfig {
     /// `rotations`; absent: independent poses.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub table: Option<TableConfig>,
+    /// Unlabelled clutter from another models folder ([`ClutterConfig`]); absent: none.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub clutter: Option<ClutterConfig>,
+}
+
+/// `scenes.clutter`: other objects in the images that the detector must not report (the
+/// real scenes' other objects), drawn from a BOP models folder (e.g. another dataset's),
+/// each model in `colours` random solid colours, placed as the labelled objects are.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ClutterConfig {
+    /// The models folder (`obj_NNNNNN.ply`, relative to the config file).
+    pub models: PathBuf,
+    /// Object ids of the folder left out (e.g. a model too like a labelled one).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub exclude: Vec<u32>,
+    /// Up to this many clutter objects per image (`0 ..=`, uniformly).
+    pub max_count: usize,
+    /// Solid colours per model (hue uniform, saturation and value in 0.2–1), drawn by the
+    /// run's seed (default 3).
+    #[serde(default = "default_clutter_colours")]
+    pub colours: usize,
+}
+
+fn default_clutter_colours() -> usize {
+    3
+}
+
+impl ClutterConfig {
+    /// The clutter models: each kept model of the folder, simplified to `tolerance` (0: as
+    /// loaded), in `colours` solid colours drawn by `seed`.
+    fn load(&self, tolerance: f64, seed: u64) -> Result<Vec<dpod_synth::SynthModel>, TrainError> {
+        use rand::{Rng, SeedableRng};
+        let ids: Vec<u32> = crate::data::model_ids(&self.models)?
+            .into_iter()
+            .filter(|i| !self.exclude.contains(i))
+            .collect();
+        if ids.is_empty() {
+            return Err(TrainError::io(
+                &self.models,
+                "scenes.clutter: no model left after `exclude`",
+            ));
+        }
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x00c1_77e7);
+        let mut out = Vec::new();
+        for l in load_synth_models(&self.models, &ids)? {
+            let mut m = l.model;
+            if tolerance > 0.0 {
+                m.mesh = m.simplified_mesh(tolerance).map_err(|e| {
+                    TrainError::Config(format!("clutter object {}: simplifying: {e}", l.id))
+                })?;
+            }
+            // Clutter carries no symmetry or texture: only its silhouette and colour matter.
+            m.symmetries = dpod_geometry::Symmetries::none();
+            m.mesh.texture = None;
+            m.mesh.uvs = None;
+            for _ in 0..self.colours {
+                let hue = rng.random_range(0.0..6.0f32);
+                let sat = rng.random_range(0.2..1.0f32);
+                let val = rng.random_range(0.2..1.0f32);
+                let mut c = m.clone();
+                c.mesh.colors = Some(vec![hsv(hue, sat, val); c.mesh.positions.len()]);
+                out.push(c);
+            }
+        }
+        Ok(out)
+    }
+}
+
+/// RGB in [0, 1] of a hue in [0, 6) (sextants), saturation and value in [0, 1].
+fn hsv(h: f32, s: f32, v: f32) -> [f32; 3] {
+    let c = v * s;
+    let x = c * (1.0 - (h % 2.0 - 1.0).abs());
+    let (r, g, b) = match h as u32 {
+        0 => (c, x, 0.0),
+        1 => (x, c, 0.0),
+        2 => (0.0, c, x),
+        3 => (0.0, x, c),
+        4 => (x, 0.0, c),
+        _ => (c, 0.0, x),
+    };
+    let m = v - c;
+    [r + m, g + m, b + m]
 }
 
 /// `scenes.table`: the table layout of `dpod_synth::TableLayout`.
@@ -112,8 +195,23 @@ fn default_table_tile() -> [f64; 2] {
 }
 
 impl TableConfig {
+    /// Checks the ranges the sampler needs (`key` names the config entry in the errors).
+    pub(crate) fn validate(&self, key: &str) -> Result<(), String> {
+        let layout = dpod_synth::TableLayout {
+            elevation: (self.elevation[0], self.elevation[1]),
+            roll: self.roll,
+            textures: Vec::new(),
+            tile: (self.tile[0], self.tile[1]),
+        };
+        layout.validate().map_err(|e| format!("{key}: {e}"))?;
+        if self.textures.is_some() && self.texture_count == 0 {
+            return Err(format!("{key}.texture_count must be positive"));
+        }
+        Ok(())
+    }
+
     /// The sampler's layout, the textures drawn by `seed` and loaded.
-    fn layout(&self, seed: u64) -> Result<dpod_synth::TableLayout, TrainError> {
+    pub(crate) fn layout(&self, seed: u64) -> Result<dpod_synth::TableLayout, TrainError> {
         use rand::seq::SliceRandom;
         use rand::SeedableRng;
         let mut textures = Vec::new();
@@ -167,6 +265,7 @@ impl Default for SceneConfig {
             photometric: Photometric::default(),
             mesh_tolerance: 0.0,
             table: None,
+            clutter: None,
         }
     }
 }
@@ -252,6 +351,9 @@ impl DetectTrainConfig {
         if let Some(t) = &mut c.scenes.table {
             t.textures = t.textures.as_ref().map(|d| resolve(dir, d));
         }
+        if let Some(k) = &mut c.scenes.clutter {
+            k.models = resolve(dir, &k.models);
+        }
         c.validate()
             .map_err(|m| TrainError::io(path, format!("config: {m}")))?;
         Ok(c)
@@ -288,8 +390,14 @@ impl DetectTrainConfig {
                         .into(),
                 );
             }
-            if t.textures.is_some() && t.texture_count == 0 {
-                return Err("scenes.table.texture_count must be positive".into());
+            t.validate("scenes.table")?;
+        }
+        if let Some(k) = &self.scenes.clutter {
+            if k.max_count == 0 || k.colours == 0 {
+                return Err(format!(
+                    "scenes.clutter.max_count {} and colours {} must be positive",
+                    k.max_count, k.colours
+                ));
             }
         }
         let n = &self.network;
@@ -623,6 +731,7 @@ pub fn train_detector(
             .as_ref()
             .map(|t| t.layout(cfg.seed))
             .transpose()?,
+        max_clutter: cfg.scenes.clutter.as_ref().map_or(0, |k| k.max_count),
     };
     let tol = cfg.scenes.mesh_tolerance;
     let models = loaded
@@ -637,7 +746,11 @@ pub fn train_detector(
             Ok(m)
         })
         .collect::<Result<_, TrainError>>()?;
-    let mut sampler = SceneSampler::new(ctx.clone(), models, backgrounds, sc)?;
+    let clutter = match &cfg.scenes.clutter {
+        Some(k) => k.load(tol, cfg.seed)?,
+        None => Vec::new(),
+    };
+    let mut sampler = SceneSampler::with_clutter(ctx.clone(), models, clutter, backgrounds, sc)?;
     let val_set = sampler.sample(cfg.seed ^ VALIDATION_SEED, 0, cfg.validation_samples)?;
 
     let (weights, start, adam, mut rows) = if opts.resume {
@@ -833,6 +946,53 @@ mod tests {
             pretrained_encoder: None,
             frozen: vec![],
         }
+    }
+
+    #[test]
+    fn clutter_parses_loads_recoloured_models_and_bad_values_are_refused() {
+        let mut c = config();
+        let json = serde_json::to_string(&c).unwrap();
+        assert!(!json.contains("clutter"));
+        let given = json.replace(
+            r#""max_objects""#,
+            r#""clutter":{"models":"m","max_count":2},"max_objects""#,
+        );
+        let back: DetectTrainConfig = serde_json::from_str(&given).unwrap();
+        let k = back.scenes.clutter.clone().expect("clutter");
+        assert_eq!((k.max_count, k.colours, k.exclude.len()), (2, 3, 0));
+        assert_eq!(back.validate(), Ok(()));
+        c.scenes.clutter = Some(ClutterConfig {
+            max_count: 0,
+            ..k.clone()
+        });
+        assert!(c.validate().unwrap_err().contains("scenes.clutter"));
+        // The demo's models folder (one object): 2 colours of it, solid, different, in [0, 1].
+        let demo = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/demo/models");
+        let loaded = ClutterConfig {
+            models: demo.clone(),
+            colours: 2,
+            ..k.clone()
+        }
+        .load(0.0, 7)
+        .unwrap();
+        assert_eq!(loaded.len(), 2);
+        let colour = |m: &dpod_synth::SynthModel| {
+            let c = m.mesh.colors.as_ref().expect("coloured");
+            assert!(c
+                .iter()
+                .all(|v| v == &c[0] && v.iter().all(|x| (0.0..=1.0).contains(x))));
+            c[0]
+        };
+        assert_ne!(colour(&loaded[0]), colour(&loaded[1]));
+        let err = ClutterConfig {
+            models: demo,
+            exclude: vec![1],
+            ..k
+        }
+        .load(0.0, 7)
+        .expect_err("every model excluded")
+        .to_string();
+        assert!(err.contains("exclude"), "{err}");
     }
 
     #[test]

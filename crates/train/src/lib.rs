@@ -28,10 +28,13 @@ mod trainer;
 mod validate;
 
 pub use checkpoint::{checkpoint_step, Checkpoint};
-pub use config::{CameraConfig, FramingConfig, RotationConfig, SamplerConfig, TrainConfig};
+pub use config::{
+    CameraConfig, CropTableConfig, FramingConfig, RotationConfig, SamplerConfig, TrainConfig,
+};
 pub use data::{load_synth_models, sampler_config, CropBatch};
 pub use detect::{
-    train_detector, validate_detector, DetectNetwork, DetectSummary, DetectTrainConfig, SceneConfig,
+    train_detector, validate_detector, ClutterConfig, DetectNetwork, DetectSummary,
+    DetectTrainConfig, SceneConfig, TableConfig,
 };
 pub use log::{LogRow, TrainLog};
 pub use trainer::{

@@ -253,7 +253,7 @@ pub fn run_sampler(
         ctx,
         models,
         backgrounds,
-        sampler_config(cfg),
+        sampler_config(cfg)?,
     )?)
 }
 
