@@ -19,7 +19,7 @@ use dpod_render::{
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::scenes::{table_instance, table_meshes, TABLE_PLACEMENT_TRIES};
+use crate::scenes::{table_instance, table_meshes, MIN_TABLE_GAP, TABLE_PLACEMENT_TRIES};
 use crate::{
     camera_resolution, photometric, random_rotation, Backgrounds, Photometric, RotationPrior,
     SynthError, TableLayout,
@@ -127,10 +127,6 @@ pub struct CropTable {
 /// footprint radii from the target at most (and at least [`MIN_TABLE_GAP`] times it), so
 /// that it shows in the crop and often in front of the target.
 const MAX_NEIGHBOUR_GAP: f64 = 2.0;
-/// The closest two objects' footprint centres come on the table, in units of the sum of their
-/// footprint radii (the footprint circles enclose the boxes' corners, so below 1 they may
-/// touch at the sides but the models, narrower than their boxes, seldom intersect).
-const MIN_TABLE_GAP: f64 = 0.6;
 
 /// The box a training crop is framed around before the jitter.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]

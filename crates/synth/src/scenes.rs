@@ -116,6 +116,11 @@ impl TableLayout {
     }
 }
 
+/// The closest two objects' footprint centres come on the table, in units of the sum of their
+/// footprint radii (the footprint circles enclose the boxes' corners, so below 1 they may
+/// touch at the sides but the models, narrower than their boxes, seldom intersect).
+pub(crate) const MIN_TABLE_GAP: f64 = 0.6;
+
 /// Tries per object to find a table position in the image, clear of the objects placed.
 pub(crate) const TABLE_PLACEMENT_TRIES: usize = 24;
 
@@ -414,7 +419,7 @@ impl SceneSampler {
                 if !(c.distance.0..=c.distance.1).contains(&foot.z)
                     || placed
                         .iter()
-                        .any(|(p, q)| (foot - *p).length() < 0.6 * (radius + q))
+                        .any(|(p, q)| (foot - *p).length() < MIN_TABLE_GAP * (radius + q))
                 {
                     continue;
                 }
