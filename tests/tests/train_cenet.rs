@@ -44,6 +44,7 @@ fn tiny(steps: u64) -> TrainConfig {
             occluder_probability: 0.2,
             ..Default::default()
         },
+        average: None,
     }
 }
 

@@ -18,7 +18,8 @@
 //!   in stages: `assets/lmo/cenet/obj_*/train.json` in `target/train-lmo/`, then
 //!   `finetune.json` from its result in `target/train-lmo-ft/`, then each `stageK.json` there
 //!   is (K = 3, 4, …) from the stage before's result in `target/train-lmo-sK/`; writes each
-//!   model of the last stage (as bf16), every stage's logs and curves (`finetune_`, `stageK_`
+//!   model of the last stage (as bf16; the mean of its tail's weights where its config has
+//!   `average`), every stage's logs and curves (`finetune_`, `stageK_`
 //!   prefixes) and the validation metrics into its `assets/lmo/cenet/obj_*` folder; then the
 //!   LM-O detector (`assets/lmo/detector/train.json` in `target/train-lmo-detector/`, then
 //!   each `stageK.json` there is, K = 2, 3, …, in `target/train-lmo-detector-sK/`; the last
@@ -259,14 +260,21 @@ fn train_lmo(extra: &[String]) -> Result<(), String> {
             }
         }
         let out = last.join(format!("obj_{id:06}"));
+        // A last stage that averages its tail's weights (`average`) ships the mean.
+        let averaged = out.join("model_average.safetensors").exists();
+        let (model, validation) = if averaged {
+            ("model_average.safetensors", "validation_average.json")
+        } else {
+            ("model.safetensors", "validation.json")
+        };
         // Shipped as bf16 (half the file; `dpod convert-weights`).
         let mut convert = dpod_release(&["convert-weights", "--storage", "bf16", "--input"]);
         convert
-            .arg(out.join("model.safetensors"))
+            .arg(out.join(model))
             .arg("--out")
             .arg(dir.join("model.safetensors"));
         run(&mut convert)?;
-        let (src, dst) = (out.join("validation.json"), dir.join("validation.json"));
+        let (src, dst) = (out.join(validation), dir.join("validation.json"));
         std::fs::copy(&src, &dst)
             .map_err(|e| format!("copying {} to {}: {e}", src.display(), dst.display()))?;
         eprintln!(

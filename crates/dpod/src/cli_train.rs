@@ -123,6 +123,16 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             v.mask_iou, v.median_corr_err_mm, v.add_recall
         );
     }
+    if let Some((path, count, v)) = &s.average {
+        println!(
+            "the mean of {count} weights ({}): mask IoU {:.3}, median correspondence error \
+             {:.1} mm, ADD recall {:.3}",
+            path.display(),
+            v.mask_iou,
+            v.median_corr_err_mm,
+            v.add_recall
+        );
+    }
     println!("model: {}", s.model.display());
     Ok(())
 }

@@ -7,12 +7,14 @@ use std::path::Path;
 use dpod_cenet::{CenetConfig, CenetWeights, CONFIG_METADATA_KEY};
 use safetensors::{tensor::TensorView, Dtype, SafeTensors};
 
-use crate::TrainError;
+use crate::{TrainError, WeightMean};
 
 const STEP_KEY: &str = "dpod_train_step";
 const TRAIN_CONFIG_KEY: &str = "dpod_train_config";
 const M_PREFIX: &str = "adam.m/";
 const V_PREFIX: &str = "adam.v/";
+const AVERAGE_PREFIX: &str = "average/";
+const AVERAGE_COUNT_KEY: &str = "dpod_average_count";
 
 /// The state of a run after `step` steps.
 pub struct Checkpoint {
@@ -22,6 +24,9 @@ pub struct Checkpoint {
     pub weights: CenetWeights,
     /// Adam moments `(parameter name, m, v)` in the layers' GPU layout.
     pub adam: Vec<(String, Vec<f32>, Vec<f32>)>,
+    /// The running mean of the weights so far, where the config averages them
+    /// ([`crate::WeightAverage`]) and its first step has passed.
+    pub average: Option<WeightMean>,
 }
 
 /// The step a checkpoint (of a CENet or a detector run) holds, read from its header alone.
@@ -68,6 +73,27 @@ pub(crate) fn same_config_but_steps(ckpt_json: &str, cfg_json: &str) -> bool {
     }
 }
 
+/// Puts `data` into tensor `name` of `weights`, which must have that shape.
+fn fill(
+    weights: &mut CenetWeights,
+    name: &str,
+    shape: &[usize],
+    data: Vec<f32>,
+    path: &Path,
+) -> Result<(), TrainError> {
+    let slot = weights.tensors.get_mut(name).ok_or_else(|| {
+        TrainError::io(path, format!("tensor {name:?} is not part of the network"))
+    })?;
+    if slot.0 != shape {
+        return Err(TrainError::io(
+            path,
+            format!("tensor {name:?} has shape {shape:?}, expected {:?}", slot.0),
+        ));
+    }
+    slot.1 = data;
+    Ok(())
+}
+
 fn f32_bytes(d: &[f32]) -> Vec<u8> {
     d.iter().flat_map(|v| v.to_le_bytes()).collect()
 }
@@ -83,13 +109,18 @@ impl Checkpoint {
             owned.push((format!("{M_PREFIX}{n}"), vec![m.len()], f32_bytes(m)));
             owned.push((format!("{V_PREFIX}{n}"), vec![v.len()], f32_bytes(v)));
         }
+        if let Some(a) = &self.average {
+            for (n, (s, d)) in &a.mean.tensors {
+                owned.push((format!("{AVERAGE_PREFIX}{n}"), s.clone(), f32_bytes(d)));
+            }
+        }
         let mut views = Vec::new();
         for (n, s, b) in &owned {
             let v =
                 TensorView::new(Dtype::F32, s.clone(), b).map_err(|e| TrainError::io(path, e))?;
             views.push((n.clone(), v));
         }
-        let meta = HashMap::from([
+        let mut meta = HashMap::from([
             (
                 CONFIG_METADATA_KEY.to_string(),
                 self.weights.config.to_json(),
@@ -97,6 +128,9 @@ impl Checkpoint {
             (STEP_KEY.to_string(), self.step.to_string()),
             (TRAIN_CONFIG_KEY.to_string(), self.train_config.clone()),
         ]);
+        if let Some(a) = &self.average {
+            meta.insert(AVERAGE_COUNT_KEY.to_string(), a.count.to_string());
+        }
         let bytes =
             safetensors::serialize(views, Some(meta)).map_err(|e| TrainError::io(path, e))?;
         dpod_mesh::write_atomic(path, &bytes).map_err(|e| TrainError::io(path, e))
@@ -119,6 +153,20 @@ impl Checkpoint {
         let train_config = get(TRAIN_CONFIG_KEY)?;
         let st = SafeTensors::deserialize(&bytes).map_err(|e| TrainError::io(path, e))?;
         let mut weights = CenetWeights::init(&config, 0, dpod_cenet::InitMode::Kaiming)?;
+        let average_count: Option<u64> = match meta.get(AVERAGE_COUNT_KEY) {
+            Some(c) => match c.parse() {
+                Ok(n) if n >= 1 => Some(n),
+                _ => {
+                    return Err(TrainError::io(
+                        path,
+                        format!("{AVERAGE_COUNT_KEY} {c:?} is not a count of at least 1"),
+                    ))
+                }
+            },
+            None => None,
+        };
+        let mut average = average_count.map(|_| weights.clone());
+        let mut average_seen = 0;
         let mut m: HashMap<String, Vec<f32>> = HashMap::new();
         let mut v: HashMap<String, Vec<f32>> = HashMap::new();
         let mut seen = 0;
@@ -135,21 +183,14 @@ impl Checkpoint {
                 m.insert(p.to_string(), data);
             } else if let Some(p) = name.strip_prefix(V_PREFIX) {
                 v.insert(p.to_string(), data);
-            } else {
-                let slot = weights.tensors.get_mut(&name).ok_or_else(|| {
-                    TrainError::io(path, format!("tensor {name:?} is not part of the network"))
+            } else if let Some(p) = name.strip_prefix(AVERAGE_PREFIX) {
+                let a = average.as_mut().ok_or_else(|| {
+                    TrainError::io(path, format!("tensor {name:?} without {AVERAGE_COUNT_KEY}"))
                 })?;
-                if slot.0 != view.shape() {
-                    return Err(TrainError::io(
-                        path,
-                        format!(
-                            "tensor {name:?} has shape {:?}, expected {:?}",
-                            view.shape(),
-                            slot.0
-                        ),
-                    ));
-                }
-                slot.1 = data;
+                fill(a, p, view.shape(), data, path)?;
+                average_seen += 1;
+            } else {
+                fill(&mut weights, &name, view.shape(), data, path)?;
                 seen += 1;
             }
         }
@@ -158,6 +199,15 @@ impl Checkpoint {
                 path,
                 format!(
                     "{seen} of the network's {} tensors present",
+                    weights.tensors.len()
+                ),
+            ));
+        }
+        if average.is_some() && average_seen != weights.tensors.len() {
+            return Err(TrainError::io(
+                path,
+                format!(
+                    "{average_seen} of the network's {} averaged tensors present",
                     weights.tensors.len()
                 ),
             ));
@@ -176,6 +226,9 @@ impl Checkpoint {
             train_config,
             weights,
             adam,
+            average: average
+                .zip(average_count)
+                .map(|(mean, count)| WeightMean { count, mean }),
         })
     }
 }

@@ -300,6 +300,32 @@ pub struct TrainConfig {
     pub checkpoint_every: u64,
     #[serde(default)]
     pub sampler: SamplerConfig,
+    /// The mean of the weights along the run's tail, written beside the last weights (absent:
+    /// none; absent from the serialised config too, so older checkpoints still resume).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub average: Option<WeightAverage>,
+}
+
+/// Averaging of the weights along the tail of a run (stochastic weight averaging, Izmailov et
+/// al. 2018): the mean of every tensor, batch-norm statistics included, over the weights after
+/// steps `from`, `from + every`, `from + 2 every`, … up to `steps`, written as
+/// `model_average.safetensors`. One endpoint of a noisy walk scores by luck on the real images
+/// as much as by its training; the mean of several is steadier. Its schedule is fixed by `from`
+/// and `every`, so a run extended with `--resume` keeps averaging on the same grid.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WeightAverage {
+    /// The first step averaged (1-based, the weights after it).
+    pub from: u64,
+    /// Steps between two averaged weights.
+    pub every: u64,
+}
+
+impl WeightAverage {
+    /// Whether the weights after `step` join the mean.
+    pub fn takes(&self, step: u64) -> bool {
+        step >= self.from && (step - self.from).is_multiple_of(self.every)
+    }
 }
 
 impl TrainConfig {
@@ -366,6 +392,20 @@ impl TrainConfig {
         }
         if self.validation_samples == 0 {
             return Err("validation_samples must be at least 1, not 0".into());
+        }
+        if let Some(a) = &self.average {
+            if a.from == 0 || a.every == 0 {
+                return Err(format!(
+                    "average.from ({}) and average.every ({}) must be at least 1",
+                    a.from, a.every
+                ));
+            }
+            if a.from > self.steps {
+                return Err(format!(
+                    "average.from {} is after the last step ({}): nothing would be averaged",
+                    a.from, self.steps
+                ));
+            }
         }
         let s = &self.sampler;
         s.camera.validate("sampler.camera")?;
@@ -444,6 +484,7 @@ mod tests {
             validation_samples: 8,
             checkpoint_every: 10,
             sampler: SamplerConfig::default(),
+            average: None,
         }
     }
 
@@ -626,6 +667,87 @@ mod tests {
             .validate()
             .unwrap_err()
             .contains("sampler.photometric.noise"));
+    }
+
+    #[test]
+    fn weight_averaging_parses_is_checked_and_is_not_written_when_absent() {
+        let mut c = cfg();
+        // Configs of earlier builds (no "average") keep their serialisation.
+        let json = serde_json::to_string(&c).unwrap();
+        assert!(!json.contains("average"));
+        let given = json.replace(
+            r#""steps":100"#,
+            r#""steps":100,"average":{"from":60,"every":20}"#,
+        );
+        let back: TrainConfig = serde_json::from_str(&given).unwrap();
+        let a = back.average.expect("an average");
+        assert_eq!(
+            a,
+            WeightAverage {
+                from: 60,
+                every: 20
+            }
+        );
+        assert!(back.validate().is_ok());
+        let taken: Vec<u64> = (1..=100).filter(|&s| a.takes(s)).collect();
+        assert_eq!(taken, [60, 80, 100]);
+        let typo = given.replace(r#""every""#, r#""evry""#);
+        assert!(serde_json::from_str::<TrainConfig>(&typo).is_err());
+        for (from, every, msg) in [
+            (0, 10, "at least 1"),
+            (10, 0, "at least 1"),
+            (101, 1, "after the last step"),
+        ] {
+            c.average = Some(WeightAverage { from, every });
+            let e = c.validate().unwrap_err();
+            assert!(e.contains("average.") && e.contains(msg), "{e}");
+        }
+    }
+
+    /// Every stage config of the shipped LM-O CENets loads and validates, and each stage after
+    /// the first starts from the stage before's output folder (what `cargo xtask train-lmo` runs).
+    #[test]
+    fn the_shipped_lmo_cenet_configs_load_and_chain() {
+        let root = Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../assets/lmo/cenet"
+        ));
+        let mut stages_seen = 0;
+        for id in [1, 5, 6, 8, 9, 10, 11, 12] {
+            let dir = root.join(format!("obj_{id:06}"));
+            let mut names = vec!["train.json".to_string(), "finetune.json".to_string()];
+            names.extend(
+                (3..)
+                    .map(|k| format!("stage{k}.json"))
+                    .take_while(|n| dir.join(n).exists()),
+            );
+            for (k, name) in names.iter().enumerate() {
+                let p = dir.join(name);
+                let c = TrainConfig::load(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+                c.validate()
+                    .unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+                assert_eq!(c.object, id, "{}", p.display());
+                if k > 0 {
+                    let before = ["train-lmo", "train-lmo-ft"]
+                        .get(k - 1)
+                        .map_or(format!("train-lmo-s{k}"), |s| s.to_string());
+                    let want = Path::new(&before).join(format!("obj_{id:06}"));
+                    let init = c
+                        .init_weights
+                        .as_ref()
+                        .expect("a later stage's init_weights");
+                    assert!(
+                        init.parent().is_some_and(|d| d.ends_with(&want)),
+                        "{}: init_weights {} is not in {}",
+                        p.display(),
+                        init.display(),
+                        want.display()
+                    );
+                }
+                stages_seen += 1;
+            }
+        }
+        assert!(stages_seen >= 16, "{stages_seen} configs");
     }
 
     #[test]

@@ -18,7 +18,9 @@
 //! Output folder of a run: `config.json` (the resolved config), `checkpoint.safetensors`,
 //! `log.csv` (one row per step; validation columns filled where validated), `curves.png`,
 //! `validation.json` (the latest metrics) and `model.safetensors` (the final weights, which
-//! `dpod_cenet::CenetWeights::load` reads).
+//! `dpod_cenet::CenetWeights::load` reads); with `average` in the config also
+//! `model_average.safetensors` (the mean of the tail's weights) and its `validation_average.json`.
+mod average;
 mod checkpoint;
 mod config;
 mod data;
@@ -27,9 +29,11 @@ mod log;
 mod trainer;
 mod validate;
 
+pub use average::WeightMean;
 pub use checkpoint::{checkpoint_step, Checkpoint};
 pub use config::{
     CameraConfig, CropTableConfig, FramingConfig, RotationConfig, SamplerConfig, TrainConfig,
+    WeightAverage,
 };
 pub use data::{load_synth_models, sampler_config, CropBatch};
 pub use detect::{

@@ -13,7 +13,9 @@ use glam::DVec3;
 use crate::checkpoint::same_config_but_steps;
 use crate::data::{load_synth_models, model_ids, sampler_config, CropBatch, LoadedModel};
 use crate::validate::ValidationObject;
-use crate::{validate, Checkpoint, LogRow, TrainConfig, TrainError, TrainLog, ValidationMetrics};
+use crate::{
+    validate, Checkpoint, LogRow, TrainConfig, TrainError, TrainLog, ValidationMetrics, WeightMean,
+};
 
 /// Seed offset of the fixed validation set (disjoint from the training stream's seed).
 const VALIDATION_SEED: u64 = 0x005e_ed0f_7a11_da7e;
@@ -53,6 +55,9 @@ pub struct TrainSummary {
     pub last_mean_loss: f64,
     pub validation: Option<ValidationMetrics>,
     pub model: PathBuf,
+    /// With `average` in the config, at the end of the run: the averaged weights
+    /// (`model_average.safetensors`), how many it holds, and their validation.
+    pub average: Option<(PathBuf, u64, ValidationMetrics)>,
 }
 
 /// Runs (or resumes) the training described by `cfg` on `ctx`.
@@ -101,7 +106,7 @@ pub fn train(
         sampler.sample(cfg.seed ^ VALIDATION_SEED, 0, cfg.validation_samples)?;
 
     // The network: fresh, pretrained encoder, or the checkpoint.
-    let (weights, start, adam_state, mut log) = if opts.resume {
+    let (weights, start, adam_state, mut log, mut average) = if opts.resume {
         let ck = Checkpoint::load(&ckpt_path)?;
         if !same_config_but_steps(&ck.train_config, &cfg_json) {
             return Err(TrainError::Config(format!(
@@ -117,13 +122,22 @@ pub fn train(
             TrainLog::default()
         };
         log.truncate_after(ck.step);
-        (ck.weights, ck.step, Some(ck.adam), log)
+        (ck.weights, ck.step, Some(ck.adam), log, ck.average)
     } else {
-        (initial_weights(cfg)?, 0, None, TrainLog::default())
+        (initial_weights(cfg)?, 0, None, TrainLog::default(), None)
     };
     let mut net = run_network(ctx.clone(), cfg, &weights)?;
     if let Some(a) = &adam_state {
         net.set_optimizer_state(a)?;
+    }
+    if !opts.resume {
+        // A fresh run's folder holds no average of an earlier run's.
+        for f in ["model_average.safetensors", "validation_average.json"] {
+            let p = opts.out.join(f);
+            if p.exists() {
+                std::fs::remove_file(&p).map_err(|e| TrainError::io(&p, e))?;
+            }
+        }
     }
     std::fs::write(opts.out.join("config.json"), &cfg_json)
         .map_err(|e| TrainError::io(&opts.out.join("config.json"), e))?;
@@ -136,6 +150,13 @@ pub fn train(
     let bar = progress_bar(opts.progress, start, cfg.steps);
     let bs = cfg.batch_size;
     let started = Instant::now();
+    let obj = ValidationObject {
+        frame,
+        points: &points,
+        diameter,
+        symmetric,
+        camera,
+    };
     let mut last_val = log.rows.iter().rev().find_map(|r| r.validation);
     let mut step = start;
     while step < end {
@@ -158,6 +179,13 @@ pub fn train(
                 loss.total
             )));
         }
+        if cfg.average.is_some_and(|a| a.takes(step)) {
+            let w = net.export()?;
+            match &mut average {
+                Some(m) => m.add(&w)?,
+                None => average = Some(WeightMean::new(w)),
+            }
+        }
         let mut row = LogRow {
             step,
             loss: loss.total,
@@ -171,13 +199,6 @@ pub fn train(
         if step % cfg.validation_every == 0 || last {
             let w = net.export()?;
             let mut inf = Cenet::new(ctx.clone(), &w)?;
-            let obj = ValidationObject {
-                frame,
-                points: &points,
-                diameter,
-                symmetric,
-                camera,
-            };
             let m = validate(&mut inf, &val_set, &obj)?;
             row.validation = Some(m);
             last_val = Some(m);
@@ -198,7 +219,7 @@ pub fn train(
             b.set_message(format!("loss {:.4}{v}", loss.total));
         }
         if step % cfg.checkpoint_every == 0 || step == cfg.steps {
-            save_checkpoint(&net, step, &cfg_json, &ckpt_path)?;
+            save_checkpoint(&net, step, &cfg_json, average.as_ref(), &ckpt_path)?;
             log.save(&log_path)?;
             log.plot(&opts.out.join("curves.png"))?;
         }
@@ -207,9 +228,25 @@ pub fn train(
         b.finish();
     }
     let model = opts.out.join("model.safetensors");
+    let mut averaged = None;
     if step == cfg.steps {
         let w = net.export()?;
         w.save(&model)?;
+        if let Some(a) = &average {
+            let p = opts.out.join("model_average.safetensors");
+            a.mean.save(&p)?;
+            let mut inf = Cenet::new(ctx.clone(), &a.mean)?;
+            let m = validate(&mut inf, &val_set, &obj)?;
+            let json = serde_json::to_string_pretty(&serde_json::json!({
+                "step": step,
+                "averaged": a.count,
+                "metrics": m,
+            }))
+            .expect("metrics serialise");
+            let v = opts.out.join("validation_average.json");
+            dpod_mesh::write_atomic(&v, json.as_bytes()).map_err(|e| TrainError::io(&v, e))?;
+            averaged = Some((p, a.count, m));
+        }
     }
     let steps_run = step - start;
     let k = (log.rows.len() / 5).clamp(1, 20);
@@ -224,6 +261,7 @@ pub fn train(
         last_mean_loss: mean(&log.rows[log.rows.len().saturating_sub(k)..]),
         validation: last_val,
         model,
+        average: averaged,
     })
 }
 
@@ -314,6 +352,7 @@ fn save_checkpoint(
     net: &TrainableCenet,
     step: u64,
     cfg_json: &str,
+    average: Option<&WeightMean>,
     path: &Path,
 ) -> Result<(), TrainError> {
     Checkpoint {
@@ -321,6 +360,7 @@ fn save_checkpoint(
         train_config: cfg_json.to_string(),
         weights: net.export()?,
         adam: net.optimizer_state()?,
+        average: average.cloned(),
     }
     .save(path)
 }

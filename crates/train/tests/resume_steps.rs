@@ -1,11 +1,15 @@
 //! `--resume` with a new step count (lavapipe, a tiny CENet on the bundled demo object): a
 //! finished run extended to more steps ends with the same weights, bit for bit, as one
 //! unbroken run of that length; fewer steps than the checkpoint's, or any other change of the
-//! config, are refused.
+//! config, are refused. With weight averaging (`average`), `model_average.safetensors` is the
+//! mean of the weights after the averaged steps, and a killed and resumed run writes the same
+//! mean, bit for bit, as an unbroken one.
 use std::path::{Path, PathBuf};
 
-use dpod_cenet::{CenetConfig, EncoderKind};
-use dpod_train::{checkpoint_step, train, SamplerConfig, TrainConfig, TrainOptions};
+use dpod_cenet::{CenetConfig, CenetWeights, EncoderKind};
+use dpod_train::{
+    checkpoint_step, train, Checkpoint, SamplerConfig, TrainConfig, TrainOptions, WeightAverage,
+};
 
 fn tiny(steps: u64) -> TrainConfig {
     TrainConfig {
@@ -41,6 +45,7 @@ fn tiny(steps: u64) -> TrainConfig {
             occluder_probability: 0.2,
             ..Default::default()
         },
+        average: None,
     }
 }
 
@@ -51,10 +56,14 @@ fn out_dir(name: &str) -> PathBuf {
 }
 
 fn opts(out: &Path, resume: bool) -> TrainOptions {
+    stop_opts(out, resume, None)
+}
+
+fn stop_opts(out: &Path, resume: bool, stop_after: Option<u64>) -> TrainOptions {
     TrainOptions {
         out: out.to_path_buf(),
         resume,
-        stop_after: None,
+        stop_after,
         progress: false,
     }
 }
@@ -99,5 +108,72 @@ fn a_finished_run_extends_to_more_steps_and_refuses_fewer() {
         .to_string();
     assert!(e.contains("different config"), "{e}");
     let _ = std::fs::remove_dir_all(&run);
+    let _ = std::fs::remove_dir_all(&whole);
+}
+
+#[test]
+fn the_average_is_the_mean_of_the_tail_and_survives_a_resume() {
+    let ctx = dpod_gpu::GpuContext::shared().expect("a GPU adapter (lavapipe in CI)");
+    let mut cfg = tiny(6);
+    cfg.checkpoint_every = 2;
+    // The weights after steps 2, 4 and 6.
+    cfg.average = Some(WeightAverage { from: 2, every: 2 });
+    let ckpt = |d: &Path| Checkpoint::load(&d.join("checkpoint.safetensors")).unwrap();
+
+    // Killed after step 3 (checkpoint of step 2, one averaged weight), then after step 5
+    // (checkpoint of step 4, two), then resumed to the end.
+    let broken = out_dir("avg-broken");
+    train(ctx.clone(), &cfg, &stop_opts(&broken, false, Some(3))).unwrap();
+    let at2 = ckpt(&broken);
+    assert_eq!(at2.step, 2);
+    let a = at2
+        .average
+        .as_ref()
+        .expect("the mean of step 2 in the checkpoint");
+    assert_eq!(a.count, 1);
+    train(ctx.clone(), &cfg, &stop_opts(&broken, true, Some(5))).unwrap();
+    let at4 = ckpt(&broken);
+    assert_eq!(
+        (at4.step, at4.average.as_ref().map(|a| a.count)),
+        (4, Some(2))
+    );
+    let s = train(ctx.clone(), &cfg, &opts(&broken, true)).unwrap();
+    let (path, count, v) = s.average.expect("the run's average");
+    assert_eq!(count, 3);
+    assert!(v.mask_iou.is_finite(), "the average is validated");
+    assert!(broken.join("validation_average.json").exists());
+
+    // The mean of the three weights, in f64, against the file.
+    let at6 = CenetWeights::load(broken.join("model.safetensors")).unwrap();
+    let mean = CenetWeights::load(&path).unwrap();
+    let mut worst = 0f64;
+    let mut moved = 0usize;
+    for (name, (_, m)) in &mean.tensors {
+        let parts = [&at2.weights, &at4.weights, &at6].map(|w| &w.tensors[name].1);
+        for (i, &mv) in m.iter().enumerate() {
+            let want = parts.iter().map(|p| p[i] as f64).sum::<f64>() / 3.0;
+            worst = worst.max((mv as f64 - want).abs() / want.abs().max(1e-3));
+            moved += usize::from(parts[0][i] != parts[2][i]);
+        }
+    }
+    assert!(
+        worst < 1e-5,
+        "the average is off the mean by {worst:e} (relative)"
+    );
+    assert!(
+        moved > 1000,
+        "only {moved} weights moved: the test would not tell"
+    );
+
+    // An unbroken run: the same average, bit for bit.
+    let whole = out_dir("avg-whole");
+    train(ctx, &cfg, &opts(&whole, false)).unwrap();
+    let a = std::fs::read(whole.join("model_average.safetensors")).unwrap();
+    let b = std::fs::read(&path).unwrap();
+    assert!(
+        a == b,
+        "the resumed run's average differs from the unbroken run's"
+    );
+    let _ = std::fs::remove_dir_all(&broken);
     let _ = std::fs::remove_dir_all(&whole);
 }
