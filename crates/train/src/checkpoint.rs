@@ -165,7 +165,10 @@ impl Checkpoint {
             },
             None => None,
         };
-        let mut average = average_count.map(|_| weights.clone());
+        let mut average = average_count.map(|count| WeightMean {
+            count,
+            mean: weights.clone(),
+        });
         let mut average_seen = 0;
         let mut m: HashMap<String, Vec<f32>> = HashMap::new();
         let mut v: HashMap<String, Vec<f32>> = HashMap::new();
@@ -187,7 +190,7 @@ impl Checkpoint {
                 let a = average.as_mut().ok_or_else(|| {
                     TrainError::io(path, format!("tensor {name:?} without {AVERAGE_COUNT_KEY}"))
                 })?;
-                fill(a, p, view.shape(), data, path)?;
+                fill(&mut a.mean, p, view.shape(), data, path)?;
                 average_seen += 1;
             } else {
                 fill(&mut weights, &name, view.shape(), data, path)?;
@@ -226,9 +229,7 @@ impl Checkpoint {
             train_config,
             weights,
             adam,
-            average: average
-                .zip(average_count)
-                .map(|(mean, count)| WeightMean { count, mean }),
+            average,
         })
     }
 }

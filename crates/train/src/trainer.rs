@@ -159,6 +159,8 @@ pub fn train(
     };
     let mut last_val = log.rows.iter().rev().find_map(|r| r.validation);
     let mut step = start;
+    // The weights after the schedule's last step, once it is done.
+    let mut final_weights = None;
     while step < end {
         step += 1;
         let t0 = Instant::now();
@@ -179,13 +181,6 @@ pub fn train(
                 loss.total
             )));
         }
-        if cfg.average.is_some_and(|a| a.takes(step)) {
-            let w = net.export()?;
-            match &mut average {
-                Some(m) => m.add(&w)?,
-                None => average = Some(WeightMean::new(w)),
-            }
-        }
         let mut row = LogRow {
             step,
             loss: loss.total,
@@ -196,9 +191,23 @@ pub fn train(
             validation: None,
         };
         let last = step == cfg.steps;
-        if step % cfg.validation_every == 0 || last {
-            let w = net.export()?;
-            let mut inf = Cenet::new(ctx.clone(), &w)?;
+        let validating = step % cfg.validation_every == 0 || last;
+        let checkpointing = step % cfg.checkpoint_every == 0 || last;
+        let averaging = cfg.average.is_some_and(|a| a.takes(step));
+        // One readback of the weights for whatever this step needs them for.
+        let weights = if validating || checkpointing || averaging {
+            Some(net.export()?)
+        } else {
+            None
+        };
+        if let (true, Some(w)) = (averaging, &weights) {
+            match &mut average {
+                Some(m) => m.add(w)?,
+                None => average = Some(WeightMean::new(w.clone())),
+            }
+        }
+        if let (true, Some(w)) = (validating, &weights) {
+            let mut inf = Cenet::new(ctx.clone(), w)?;
             let m = validate(&mut inf, &val_set, &obj)?;
             row.validation = Some(m);
             last_val = Some(m);
@@ -218,8 +227,18 @@ pub fn train(
             });
             b.set_message(format!("loss {:.4}{v}", loss.total));
         }
-        if step % cfg.checkpoint_every == 0 || step == cfg.steps {
-            save_checkpoint(&net, step, &cfg_json, average.as_ref(), &ckpt_path)?;
+        if let (true, Some(w)) = (checkpointing, weights) {
+            let ck = Checkpoint {
+                step,
+                train_config: cfg_json.clone(),
+                weights: w,
+                adam: net.optimizer_state()?,
+                average: average.clone(),
+            };
+            ck.save(&ckpt_path)?;
+            if last {
+                final_weights = Some(ck.weights);
+            }
             log.save(&log_path)?;
             log.plot(&opts.out.join("curves.png"))?;
         }
@@ -229,8 +248,7 @@ pub fn train(
     }
     let model = opts.out.join("model.safetensors");
     let mut averaged = None;
-    if step == cfg.steps {
-        let w = net.export()?;
+    if let Some(w) = final_weights {
         w.save(&model)?;
         if let Some(a) = &average {
             let p = opts.out.join("model_average.safetensors");
@@ -346,23 +364,6 @@ pub(crate) fn check_resume_steps(steps: u64, ck_step: u64, ckpt: &Path) -> Resul
         )));
     }
     Ok(())
-}
-
-fn save_checkpoint(
-    net: &TrainableCenet,
-    step: u64,
-    cfg_json: &str,
-    average: Option<&WeightMean>,
-    path: &Path,
-) -> Result<(), TrainError> {
-    Checkpoint {
-        step,
-        train_config: cfg_json.to_string(),
-        weights: net.export()?,
-        adam: net.optimizer_state()?,
-        average: average.cloned(),
-    }
-    .save(path)
 }
 
 pub(crate) fn progress_bar(show: bool, start: u64, total: u64) -> Option<indicatif::ProgressBar> {
