@@ -34,7 +34,9 @@ struct View {
     light_color: vec3<f32>, // diffuse colour times intensity
     z_near: f32,
     cover_offset: u32,  // first pixel of this view in the coverage image
-    _pad0: u32, _pad1: u32, _pad2: u32,
+    specular: f32,      // strength of the white Blinn-Phong highlight (0: none)
+    shininess: f32,     // its exponent
+    _pad0: u32,
 }
 
 struct Instance {

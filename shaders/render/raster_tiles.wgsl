@@ -252,7 +252,14 @@ fn write_pixel(view: View, px: u32, py: u32, st: PixelState) {
         albedo = bw.x * k0 + bw.y * k1 + bw.z * k2;
     }
     let diffuse = max(dot(n, -view.light_dir), 0.0);
-    let shade = clamp(albedo * (view.ambient + view.light_color * diffuse), vec3<f32>(0.0), vec3<f32>(1.0));
+    var highlight = 0.0;
+    if (view.specular > 0.0) {
+        // Blinn-Phong: h halfway between the directions to the light and to the camera.
+        let h = normalize(-view.light_dir - normalize(ray));
+        highlight = view.specular * pow(max(dot(n, h), 0.0), view.shininess);
+    }
+    let shade = clamp(albedo * (view.ambient + view.light_color * diffuse) + view.light_color * highlight,
+                      vec3<f32>(0.0), vec3<f32>(1.0));
     depth_out[pix] = best_z;
     ids_out[pix] = vec2<u32>(inst.local + 1u, best_tri);
     nocs_out[pix] = vec4<f32>(nocs, 1.0);

@@ -273,6 +273,7 @@ pub fn synthesize(
             ],
             color: [rng.random_range(0.5..0.9); 3],
             ambient: rng.random_range(0.2..0.45),
+            ..Light::default()
         };
         view.instances = placed.iter().map(|(_, i)| i.clone()).collect();
         let (image, stats) = gt_info(&mut renderer, &store, &view, &RenderOptions::default())?;

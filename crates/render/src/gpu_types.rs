@@ -33,7 +33,9 @@ pub(crate) struct GpuView {
     pub light_color: [f32; 3],
     pub z_near: f32,
     pub cover_offset: u32,
-    pub _pad: [u32; 3],
+    pub specular: f32,
+    pub shininess: f32,
+    pub _pad: u32,
 }
 
 #[repr(C)]

@@ -222,7 +222,9 @@ impl Renderer {
                 light_color: view.light.color.map(|c| c as f32),
                 z_near: view.z_near as f32,
                 cover_offset: cover_pixels as u32,
-                _pad: [0; 3],
+                specular: view.light.specular as f32,
+                shininess: view.light.shininess as f32,
+                _pad: 0,
             });
             chunk.tiles += (tiles_x * tiles_y) as usize;
             layouts.push(ViewLayout {

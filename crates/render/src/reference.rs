@@ -270,8 +270,17 @@ pub fn render(meshes: &[&Mesh], views: &[View], opts: &RenderOptions) -> Vec<Ren
                     [0.7; 3]
                 };
                 let diffuse = dot(nrm, scale(light_dir, -1.0)).max(0.0);
+                let highlight = if view.light.specular > 0.0 {
+                    let to_camera = scale(ray, -1.0 / dot(ray, ray).sqrt());
+                    let h = add(scale(light_dir, -1.0), to_camera);
+                    let h = scale(h, 1.0 / dot(h, h).sqrt());
+                    view.light.specular * dot(nrm, h).max(0.0).powf(view.light.shininess)
+                } else {
+                    0.0
+                };
                 let shade: [u8; 3] = std::array::from_fn(|d| {
-                    let v = albedo[d] * (view.light.ambient + view.light.color[d] * diffuse);
+                    let v = albedo[d] * (view.light.ambient + view.light.color[d] * diffuse)
+                        + view.light.color[d] * highlight;
                     (v.clamp(0.0, 1.0) * 255.0 + 0.5).floor() as u8
                 });
                 rv.depth[pix] = hit.z as f32;

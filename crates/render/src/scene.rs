@@ -21,7 +21,8 @@ impl Intrinsics {
     }
 }
 
-/// A directional light plus ambient term: colour = albedo · (ambient + color · max(0, n·(−direction))).
+/// A directional light plus ambient term: colour = albedo · (ambient + color · max(0, n·(−direction)))
+/// + color · specular · max(0, n·h)^shininess.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Light {
     /// Direction the light travels, in camera coordinates (normalised when rendering).
@@ -29,6 +30,13 @@ pub struct Light {
     /// Diffuse colour times intensity.
     pub color: [f64; 3],
     pub ambient: f64,
+    /// Strength of a Blinn-Phong highlight of the light's colour, `specular · max(0,
+    /// n·h)^shininess` with `h` halfway between the directions to the light and to the camera,
+    /// added to the diffuse colour, not tinted by the albedo (0: none, the default; the glossy
+    /// plastic and metal of real objects shows such highlights).
+    pub specular: f64,
+    /// Blinn-Phong exponent of the highlight (larger: smaller, sharper).
+    pub shininess: f64,
 }
 
 impl Default for Light {
@@ -38,6 +46,8 @@ impl Default for Light {
             direction: [0.0, 0.0, 1.0],
             color: [0.7, 0.7, 0.7],
             ambient: 0.3,
+            specular: 0.0,
+            shininess: 32.0,
         }
     }
 }

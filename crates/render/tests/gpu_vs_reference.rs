@@ -105,6 +105,13 @@ fn random_view(rng: &mut ChaCha8Rng, n_meshes: usize, width: u32, height: u32) -
         ],
         color: [0.8, 0.7, 0.6],
         ambient: 0.25,
+        // Half the views with a highlight of random strength and sharpness.
+        specular: if rng.random_bool(0.5) {
+            rng.random_range(0.2..1.0)
+        } else {
+            0.0
+        },
+        shininess: rng.random_range(4.0..64.0),
     };
     let n_inst = rng.random_range(1..6);
     for k in 0..n_inst {

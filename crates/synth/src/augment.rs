@@ -23,6 +23,11 @@ pub struct Photometric {
     /// White balance: each channel is scaled by its own factor in 1 ± this (0 draws nothing,
     /// so a stream of samples without it is unchanged).
     pub white_balance: f32,
+    /// Rendered, not applied to the image: each sample's light gets a Blinn-Phong highlight
+    /// ([`dpod_render::Light::specular`]) of strength uniform in `0..specular` and exponent
+    /// 2^(2..7) (0, the default, draws nothing, so a stream of samples without it is
+    /// unchanged).
+    pub specular: f32,
 }
 
 impl Default for Photometric {
@@ -35,6 +40,7 @@ impl Default for Photometric {
             noise: 0.03,
             blur: 0.3,
             white_balance: 0.0,
+            specular: 0.0,
         }
     }
 }
@@ -49,6 +55,7 @@ impl Photometric {
         noise: 0.0,
         blur: 0.0,
         white_balance: 0.0,
+        specular: 0.0,
     };
 
     /// Every range finite and non-negative, `blur` a probability; the error names the field.
@@ -60,6 +67,7 @@ impl Photometric {
             ("hue", self.hue),
             ("noise", self.noise),
             ("white_balance", self.white_balance),
+            ("specular", self.specular),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(format!("{name} must be finite and >= 0, not {v}"));

@@ -290,9 +290,10 @@ pub(crate) fn check_ranges(
     Ok(())
 }
 
-/// A random light from the camera's side (direction, grey level, ambient term).
-pub(crate) fn random_light(rng: &mut impl Rng) -> Light {
-    Light {
+/// A random light from the camera's side (direction, grey level, ambient term), with a
+/// highlight of strength up to `specular` (see [`Photometric::specular`]; 0 draws nothing).
+pub(crate) fn random_light(rng: &mut impl Rng, specular: f32) -> Light {
+    let mut light = Light {
         direction: [
             rng.random_range(-0.8..0.8),
             rng.random_range(-0.8..0.8),
@@ -300,7 +301,13 @@ pub(crate) fn random_light(rng: &mut impl Rng) -> Light {
         ],
         color: [rng.random_range(0.4..0.9); 3],
         ambient: rng.random_range(0.15..0.5),
+        ..Light::default()
+    };
+    if specular > 0.0 {
+        light.specular = rng.random_range(0.0..specular as f64);
+        light.shininess = 2f64.powf(rng.random_range(2.0..7.0));
     }
+    light
 }
 
 fn instance(model: usize, m: &SynthModel, pose: &Pose) -> RenderInstance {
@@ -487,7 +494,7 @@ impl CropSampler {
             .expect("a finite box of positive size");
         let (fx, fy, cx, cy) = crop.crop_intrinsics(k.fx, k.fy, k.cx, k.cy);
         let mut view = View::new(Intrinsics { fx, fy, cx, cy }, cfg.size, cfg.size);
-        view.light = random_light(rng);
+        view.light = random_light(rng, cfg.photometric.specular);
         view.instances.push(instance(model, m, &pose));
         if on_table.is_some() {
             view.instances.extend(table_instances);
@@ -767,4 +774,46 @@ fn depth_input(
     }
     fill_holes_nearest(&mut d, s, s).map_err(|e| SynthError::Config(e.to_string()))?;
     Ok(local_mean_subtract(&d, s, s, 5))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `photometric.specular` 0 draws the light as before (the stream of samples is
+    /// unchanged); above 0 the same direction, colour and ambient term, plus a highlight of
+    /// strength in `0..specular` and exponent in 4..128.
+    #[test]
+    fn random_light_draws_a_highlight_only_when_asked() {
+        for seed in 0..50 {
+            let draw = |s: f32| random_light(&mut ChaCha8Rng::seed_from_u64(seed), s);
+            let plain = draw(0.0);
+            assert_eq!(
+                (plain.specular, plain.shininess),
+                (0.0, Light::default().shininess)
+            );
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let before = (
+                [
+                    rng.random_range(-0.8..0.8),
+                    rng.random_range(-0.8..0.8),
+                    1.0,
+                ],
+                [rng.random_range(0.4..0.9); 3],
+                rng.random_range(0.15..0.5),
+            );
+            assert_eq!((plain.direction, plain.color, plain.ambient), before);
+            let glossy = draw(0.6);
+            assert_eq!(
+                (glossy.direction, glossy.color, glossy.ambient),
+                (plain.direction, plain.color, plain.ambient)
+            );
+            assert!((0.0..0.6).contains(&glossy.specular), "{}", glossy.specular);
+            assert!(
+                (4.0..=128.0).contains(&glossy.shininess),
+                "{}",
+                glossy.shininess
+            );
+        }
+    }
 }
