@@ -436,6 +436,11 @@ pub struct SynthCropsArgs {
         conflicts_with_all = ["models", "backgrounds", "modality", "size", "elevation", "framing"]
     )]
     config: Option<PathBuf>,
+    /// What the config trains: `cenet` crops, or `detect`, the detector's scenes (with
+    /// `--config` only; written as NNNNNN.png, NNNNNN_boxes.png with the labelled boxes in
+    /// green and the visible but unlabelled objects in grey, and `boxes.json`).
+    #[arg(long, value_enum, default_value = "cenet", requires = "config")]
+    task: crate::cli_train::Task,
     /// Output folder: NNNNNN_input.png, NNNNNN_mask.png, NNNNNN_nocs.png per sample.
     #[arg(long)]
     out: PathBuf,
@@ -526,6 +531,10 @@ fn check_synth_crops_args(args: &SynthCropsArgs) -> Result<dpod::synth_crops::Mo
 pub fn run_synth_crops(args: &SynthCropsArgs) -> Result<()> {
     use dpod::synth_crops::Modality;
     let modality = check_synth_crops_args(args)?;
+    if args.task == crate::cli_train::Task::Detect {
+        let config = args.config.as_deref().expect("clap requires --config");
+        return write_detector_scenes(args, config);
+    }
     let train_config = args
         .config
         .as_deref()
@@ -586,6 +595,73 @@ pub fn run_synth_crops(args: &SynthCropsArgs) -> Result<()> {
     }
     eprintln!();
     println!("wrote {} samples to {}", args.count, args.out.display());
+    Ok(())
+}
+
+/// `dpod synth-crops --task detect`: `--count` training scenes of the detector config
+/// `config` from `--seed`, the images, the images with their boxes drawn, and `boxes.json`
+/// (per image: `boxes` as `[object id, x0, y0, x1, y1]`, `ignore` as `[x0, y0, x1, y1]`).
+fn write_detector_scenes(args: &SynthCropsArgs, config: &Path) -> Result<()> {
+    let cfg = dpod_train::DetectTrainConfig::load(config)?;
+    let ctx = dpod::gpu::GpuContext::shared()?;
+    // Everything the config names is loaded before `--out` is touched.
+    let mut sampler = dpod_train::scene_sampler(ctx, &cfg)?;
+    dpod::outputs::prepare_dir("--out", &args.out)?;
+    let (w, h) = (cfg.network.input_width, cfg.network.input_height);
+    let mut listing = Vec::new();
+    let mut done = 0;
+    while done < args.count {
+        let n = (args.count - done).min(8);
+        for (i, smp) in sampler
+            .sample(args.seed, done as u64, n)?
+            .iter()
+            .enumerate()
+        {
+            let k = done + i;
+            let img = dpod::data::RgbImage {
+                width: w as u32,
+                height: h as u32,
+                data: smp.rgb.clone(),
+            };
+            dpod::data::save_rgb_png(&args.out.join(format!("{k:06}.png")), &img)?;
+            let mut drawn = dpod::overlay::to_image(w, h, &smp.rgb)
+                .context("a scene image of the wrong size")?;
+            let rect = |img: &mut image::RgbImage, b: &[f32; 4], colour: [u8; 3]| {
+                let (x0, y0) = (b[0].floor() as i64, b[1].floor() as i64);
+                let (x1, y1) = (b[2].ceil() as i64, b[3].ceil() as i64);
+                dpod_plot::draw_rect(
+                    img,
+                    x0,
+                    y0,
+                    (x1 - x0).max(1) as u32,
+                    (y1 - y0).max(1) as u32,
+                    colour,
+                );
+            };
+            for b in &smp.ignore {
+                rect(&mut drawn, b, [160, 160, 160]);
+            }
+            for (_, b) in &smp.boxes {
+                rect(&mut drawn, b, [0, 255, 0]);
+            }
+            dpod_plot::save_png_atomic(&drawn, &args.out.join(format!("{k:06}_boxes.png")))?;
+            listing.push(serde_json::json!({
+                "image": k,
+                "boxes": smp.boxes.iter().map(|(m, b)| {
+                    serde_json::json!([cfg.objects[*m], b[0], b[1], b[2], b[3]])
+                }).collect::<Vec<_>>(),
+                "ignore": smp.ignore,
+            }));
+        }
+        done += n;
+        eprint!("\rsynth-crops: {done}/{}", args.count);
+    }
+    eprintln!();
+    let json = serde_json::to_string_pretty(&listing).expect("boxes serialise");
+    let path = args.out.join("boxes.json");
+    dpod_mesh::write_atomic(&path, json.as_bytes())
+        .with_context(|| format!("writing {}", path.display()))?;
+    println!("wrote {} scenes to {}", args.count, args.out.display());
     Ok(())
 }
 

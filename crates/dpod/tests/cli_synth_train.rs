@@ -314,6 +314,85 @@ fn synth_crops_dumps_the_crops_of_a_training_config() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// `synth-crops --task detect`: the demo detector config's training scenes, each image, its
+/// boxes drawn and `boxes.json` listing the labelled boxes inside the image; the scene images
+/// are the same for the same seed; without `--config` the task is refused.
+#[test]
+fn synth_crops_dumps_the_scenes_of_a_detector_config() {
+    let config = PathBuf::from(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../assets/demo/detector/train.json"
+    ));
+    let dir = tmp("scenes-config");
+    let out = dir.join("scenes");
+    refused(
+        &["synth-crops", "--task", "detect", "--out", s(&out)],
+        &["--config"],
+    );
+    assert!(!out.exists());
+    for run in ["a", "b"] {
+        let out = dir.join(run);
+        succeeded(&[
+            "synth-crops",
+            "--task",
+            "detect",
+            "--config",
+            s(&config),
+            "--out",
+            s(&out),
+            "--count",
+            "2",
+            "--seed",
+            "4",
+        ]);
+        for k in 0..2 {
+            for name in [format!("{k:06}.png"), format!("{k:06}_boxes.png")] {
+                assert_eq!(png_size(&out.join(&name)), (256, 192), "{name}");
+            }
+        }
+        assert!(!out.join("000002.png").exists());
+        let listing: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("boxes.json")).unwrap())
+                .unwrap();
+        let images = listing.as_array().expect("a list");
+        assert_eq!(images.len(), 2);
+        let labelled: usize = images
+            .iter()
+            .map(|im| {
+                let boxes = im["boxes"].as_array().unwrap();
+                for b in boxes {
+                    let v: Vec<f64> = b
+                        .as_array()
+                        .unwrap()
+                        .iter()
+                        .map(|x| x.as_f64().unwrap())
+                        .collect();
+                    assert_eq!(v[0], 1.0, "the demo detector's one object id: {v:?}");
+                    assert!(
+                        0.0 <= v[1]
+                            && v[1] < v[3]
+                            && v[3] <= 256.0
+                            && 0.0 <= v[2]
+                            && v[2] < v[4]
+                            && v[4] <= 192.0,
+                        "a box inside the image: {v:?}"
+                    );
+                }
+                boxes.len()
+            })
+            .sum();
+        assert!(labelled > 0, "{listing}");
+    }
+    for name in ["000000.png", "000001.png", "boxes.json"] {
+        assert_eq!(
+            std::fs::read(dir.join("a").join(name)).unwrap(),
+            std::fs::read(dir.join("b").join(name)).unwrap(),
+            "{name}: the same seed, the same scenes"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn demo_refuses_bad_ranges() {
     let out = tmp("demo");

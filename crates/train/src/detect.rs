@@ -99,10 +99,31 @@ pub struct ClutterConfig {
     /// run's seed (default 3).
     #[serde(default = "default_clutter_colours")]
     pub colours: usize,
+    /// Textured copies per model besides the solid ones (default 0): each covered with one of
+    /// `texture_count` images of the folder `textures` (relative to the config file), drawn by
+    /// the run's seed, projected along the axis of each vertex normal's largest component
+    /// and repeated every `tile` mm (a range; drawn per copy), as printed packaging, labels
+    /// and wood grain cover the real scenes' other objects.
+    #[serde(default, skip_serializing_if = "is_zero_count")]
+    pub textured: usize,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub textures: Option<PathBuf>,
+    #[serde(default = "default_table_textures")]
+    pub texture_count: usize,
+    #[serde(default = "default_clutter_tile")]
+    pub tile: [f64; 2],
 }
 
 fn default_clutter_colours() -> usize {
     3
+}
+
+fn default_clutter_tile() -> [f64; 2] {
+    [40.0, 200.0]
+}
+
+fn is_zero_count(n: &usize) -> bool {
+    *n == 0
 }
 
 impl ClutterConfig {
@@ -110,6 +131,10 @@ impl ClutterConfig {
     /// loaded), in `colours` solid colours drawn by `seed`.
     fn load(&self, tolerance: f64, seed: u64) -> Result<Vec<dpod_synth::SynthModel>, TrainError> {
         use rand::{Rng, SeedableRng};
+        let textures = match (&self.textures, self.textured) {
+            (Some(dir), n) if n > 0 => load_textures(dir, self.texture_count, seed ^ 0xc1_7e47)?,
+            _ => Vec::new(),
+        };
         let ids: Vec<u32> = crate::data::model_ids(&self.models)?
             .into_iter()
             .filter(|i| !self.exclude.contains(i))
@@ -129,7 +154,8 @@ impl ClutterConfig {
                     TrainError::Config(format!("clutter object {}: simplifying: {e}", l.id))
                 })?;
             }
-            // Clutter carries no symmetry or texture: only its silhouette and colour matter.
+            // Clutter carries no symmetry or texture of its own: only its silhouette and
+            // surface matter.
             m.symmetries = dpod_geometry::Symmetries::none();
             m.mesh.texture = None;
             m.mesh.uvs = None;
@@ -141,9 +167,44 @@ impl ClutterConfig {
                 c.mesh.colors = Some(vec![hsv(hue, sat, val); c.mesh.positions.len()]);
                 out.push(c);
             }
+            for _ in 0..self.textured {
+                let texture = textures[rng.random_range(0..textures.len())].clone();
+                let tile = rng.random_range(self.tile[0]..=self.tile[1]) as f32;
+                let offset = [rng.random::<f32>(), rng.random::<f32>()];
+                let mut c = m.clone();
+                c.mesh.colors = None;
+                c.mesh.uvs = Some(box_projected_uvs(&mut c.mesh, tile, offset));
+                c.mesh.texture = Some(texture);
+                out.push(c);
+            }
         }
         Ok(out)
     }
+}
+
+/// Texture coordinates of `mesh` projected along the axis of each vertex normal's largest
+/// component (the two other coordinates, mm / `tile`, shifted by `offset`), the normals
+/// computed first where the mesh has none.
+fn box_projected_uvs(mesh: &mut dpod_mesh::Mesh, tile: f32, offset: [f32; 2]) -> Vec<[f32; 2]> {
+    if mesh.normals.is_none() {
+        mesh.compute_vertex_normals();
+    }
+    let normals = mesh.normals.as_ref().expect("normals computed");
+    mesh.positions
+        .iter()
+        .zip(normals)
+        .map(|(p, n)| {
+            let a = n.map(f32::abs);
+            let (i, j) = if a[0] >= a[1] && a[0] >= a[2] {
+                (1, 2)
+            } else if a[1] >= a[2] {
+                (0, 2)
+            } else {
+                (0, 1)
+            };
+            [p[i] / tile + offset[0], p[j] / tile + offset[1]]
+        })
+        .collect()
 }
 
 /// RGB in [0, 1] of a hue in [0, 6) (sextants), saturation and value in [0, 1].
@@ -212,28 +273,10 @@ impl TableConfig {
 
     /// The sampler's layout, the textures drawn by `seed` and loaded.
     pub(crate) fn layout(&self, seed: u64) -> Result<dpod_synth::TableLayout, TrainError> {
-        use rand::seq::SliceRandom;
-        use rand::SeedableRng;
-        let mut textures = Vec::new();
-        if let Some(dir) = &self.textures {
-            let mut paths = dpod_synth::list_images(dir)?;
-            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x7ab1_e7e4);
-            paths.shuffle(&mut rng);
-            paths.truncate(self.texture_count);
-            for p in paths {
-                let img = image::open(&p).map_err(|e| TrainError::io(&p, e))?;
-                let img = if img.width().max(img.height()) > TABLE_TEXTURE_SIZE {
-                    img.resize(
-                        TABLE_TEXTURE_SIZE,
-                        TABLE_TEXTURE_SIZE,
-                        image::imageops::FilterType::Triangle,
-                    )
-                } else {
-                    img
-                };
-                textures.push(dpod_mesh::Texture::from_image(img));
-            }
-        }
+        let textures = match &self.textures {
+            Some(dir) => load_textures(dir, self.texture_count, seed ^ 0x7ab1_e7e4)?,
+            None => Vec::new(),
+        };
         Ok(dpod_synth::TableLayout {
             elevation: (self.elevation[0], self.elevation[1]),
             roll: self.roll,
@@ -241,6 +284,36 @@ impl TableConfig {
             tile: (self.tile[0], self.tile[1]),
         })
     }
+}
+
+/// `count` images of the folder `dir` (searched recursively), drawn by `seed`, each decoded
+/// and shrunk to at most [`TABLE_TEXTURE_SIZE`] pixels a side.
+fn load_textures(
+    dir: &Path,
+    count: usize,
+    seed: u64,
+) -> Result<Vec<dpod_mesh::Texture>, TrainError> {
+    use rand::seq::SliceRandom;
+    use rand::SeedableRng;
+    let mut paths = dpod_synth::list_images(dir)?;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    paths.shuffle(&mut rng);
+    paths.truncate(count);
+    let mut textures = Vec::new();
+    for p in paths {
+        let img = image::open(&p).map_err(|e| TrainError::io(&p, e))?;
+        let img = if img.width().max(img.height()) > TABLE_TEXTURE_SIZE {
+            img.resize(
+                TABLE_TEXTURE_SIZE,
+                TABLE_TEXTURE_SIZE,
+                image::imageops::FilterType::Triangle,
+            )
+        } else {
+            img
+        };
+        textures.push(dpod_mesh::Texture::from_image(img));
+    }
+    Ok(textures)
 }
 
 fn is_zero(v: &f64) -> bool {
@@ -353,6 +426,7 @@ impl DetectTrainConfig {
         }
         if let Some(k) = &mut c.scenes.clutter {
             k.models = resolve(dir, &k.models);
+            k.textures = k.textures.as_ref().map(|d| resolve(dir, d));
         }
         c.validate()
             .map_err(|m| TrainError::io(path, format!("config: {m}")))?;
@@ -393,10 +467,24 @@ impl DetectTrainConfig {
             t.validate("scenes.table")?;
         }
         if let Some(k) = &self.scenes.clutter {
-            if k.max_count == 0 || k.colours == 0 {
+            if k.max_count == 0 || k.colours + k.textured == 0 {
                 return Err(format!(
-                    "scenes.clutter.max_count {} and colours {} must be positive",
-                    k.max_count, k.colours
+                    "scenes.clutter.max_count {} and colours + textured {} must be positive",
+                    k.max_count,
+                    k.colours + k.textured
+                ));
+            }
+            if k.textured > 0 && (k.textures.is_none() || k.texture_count == 0) {
+                return Err(format!(
+                    "scenes.clutter.textured {} needs a textures folder and a positive \
+                     texture_count",
+                    k.textured
+                ));
+            }
+            let [a, b] = k.tile;
+            if !(a > 0.0 && a <= b && b.is_finite()) {
+                return Err(format!(
+                    "scenes.clutter.tile [{a}, {b}] must satisfy 0 < low <= high"
                 ));
             }
         }
@@ -689,18 +777,14 @@ fn save_checkpoint(
     w.save_with(path, &extra, &meta).map_err(detect_err)
 }
 
-/// Runs (or resumes) the detector training described by `cfg`.
-pub fn train_detector(
+/// The run's training-scene sampler: its objects and clutter loaded (and simplified), its
+/// backgrounds, camera and table (the images of `dpod train` for a detector config; sample
+/// `i` of a seed is the same image in every run).
+pub fn scene_sampler(
     ctx: Arc<GpuContext>,
     cfg: &DetectTrainConfig,
-    opts: &TrainOptions,
-) -> Result<DetectSummary, TrainError> {
+) -> Result<SceneSampler, TrainError> {
     cfg.validate().map_err(TrainError::Config)?;
-    std::fs::create_dir_all(&opts.out).map_err(|e| TrainError::io(&opts.out, e))?;
-    let cfg_json = serde_json::to_string_pretty(cfg).expect("config serialises");
-    let ckpt_path = opts.out.join("checkpoint.safetensors");
-    let log_path = opts.out.join("log.csv");
-
     let loaded = load_synth_models(&cfg.models, &cfg.objects)?;
     let backgrounds = match &cfg.backgrounds {
         Some(d) => Backgrounds::from_dir(d)?,
@@ -750,7 +834,27 @@ pub fn train_detector(
         Some(k) => k.load(tol, cfg.seed)?,
         None => Vec::new(),
     };
-    let mut sampler = SceneSampler::with_clutter(ctx.clone(), models, clutter, backgrounds, sc)?;
+    Ok(SceneSampler::with_clutter(
+        ctx,
+        models,
+        clutter,
+        backgrounds,
+        sc,
+    )?)
+}
+
+/// Runs (or resumes) the detector training described by `cfg`.
+pub fn train_detector(
+    ctx: Arc<GpuContext>,
+    cfg: &DetectTrainConfig,
+    opts: &TrainOptions,
+) -> Result<DetectSummary, TrainError> {
+    cfg.validate().map_err(TrainError::Config)?;
+    std::fs::create_dir_all(&opts.out).map_err(|e| TrainError::io(&opts.out, e))?;
+    let cfg_json = serde_json::to_string_pretty(cfg).expect("config serialises");
+    let ckpt_path = opts.out.join("checkpoint.safetensors");
+    let log_path = opts.out.join("log.csv");
+    let mut sampler = scene_sampler(ctx.clone(), cfg)?;
     let val_set = sampler.sample(cfg.seed ^ VALIDATION_SEED, 0, cfg.validation_samples)?;
 
     let (weights, start, adam, mut rows) = if opts.resume {
@@ -993,6 +1097,105 @@ mod tests {
         .expect_err("every model excluded")
         .to_string();
         assert!(err.contains("exclude"), "{err}");
+    }
+
+    /// `scenes.clutter.textured`: that many more copies of each model, textured (no colours,
+    /// one of the folder's images, texture coordinates the box projection of the positions),
+    /// the solid copies drawn as without it; missing folders and bad tiles are refused.
+    #[test]
+    fn textured_clutter_projects_a_drawn_texture_and_keeps_the_solid_copies() {
+        let dir = std::env::temp_dir().join(format!("dpod-clutter-tex-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        for i in 0..3u8 {
+            image::RgbImage::from_pixel(40, 30, image::Rgb([i * 80, 200, 10]))
+                .save(dir.join(format!("t{i}.png")))
+                .unwrap();
+        }
+        let demo = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/demo/models");
+        let solid = ClutterConfig {
+            models: demo,
+            exclude: vec![],
+            max_count: 2,
+            colours: 2,
+            textured: 0,
+            textures: None,
+            texture_count: 32,
+            tile: default_clutter_tile(),
+        };
+        let textured = ClutterConfig {
+            textured: 3,
+            textures: Some(dir.clone()),
+            tile: [50.0, 50.0],
+            ..solid.clone()
+        };
+        let a = solid.load(0.0, 7).unwrap();
+        let b = textured.load(0.0, 7).unwrap();
+        assert_eq!((a.len(), b.len()), (2, 5));
+        let meshes =
+            |v: &[dpod_synth::SynthModel]| v.iter().map(|m| m.mesh.clone()).collect::<Vec<_>>();
+        assert_eq!(
+            meshes(&a),
+            meshes(&b[..2]),
+            "the solid copies are drawn as without textures"
+        );
+        for m in &b[2..] {
+            let mesh = &m.mesh;
+            let tex = mesh.texture.as_ref().expect("a texture");
+            assert_eq!((tex.width, tex.height), (40, 30));
+            assert!(mesh.colors.is_none());
+            let uvs = mesh.uvs.as_ref().expect("uvs");
+            let normals = mesh.normals.as_ref().expect("normals");
+            assert_eq!(uvs.len(), mesh.positions.len());
+            // Each uv is two of the position's coordinates / 50 mm plus one offset per copy,
+            // the two that are not the normal's largest component.
+            let kept = |n: &[f32; 3]| {
+                // The first of equal largest components (`max_by` keeps the last it meets).
+                let dropped = (0..3)
+                    .rev()
+                    .max_by(|&i, &j| n[i].abs().total_cmp(&n[j].abs()))
+                    .unwrap();
+                let mut axes = (0..3).filter(move |&a| a != dropped);
+                (axes.next().unwrap(), axes.next().unwrap())
+            };
+            let (i, j) = kept(&normals[0]);
+            let p0 = mesh.positions[0];
+            let off = [uvs[0][0] - p0[i] / 50.0, uvs[0][1] - p0[j] / 50.0];
+            assert!(
+                (0.0..1.0).contains(&off[0]) && (0.0..1.0).contains(&off[1]),
+                "{off:?}"
+            );
+            for ((p, n), uv) in mesh.positions.iter().zip(normals).zip(uvs) {
+                let (i, j) = kept(n);
+                assert!((uv[0] - (p[i] / 50.0 + off[0])).abs() < 1e-4);
+                assert!((uv[1] - (p[j] / 50.0 + off[1])).abs() < 1e-4);
+            }
+        }
+        assert_eq!(
+            meshes(&b),
+            meshes(&textured.load(0.0, 7).unwrap()),
+            "the same seed, the same copies"
+        );
+        let mut c = config();
+        c.scenes.clutter = Some(ClutterConfig {
+            textures: None,
+            ..textured.clone()
+        });
+        assert!(c.validate().unwrap_err().contains("textured"));
+        c.scenes.clutter = Some(ClutterConfig {
+            tile: [0.0, 10.0],
+            ..textured.clone()
+        });
+        assert!(c.validate().unwrap_err().contains("tile"));
+        c.scenes.clutter = Some(ClutterConfig {
+            colours: 0,
+            ..textured
+        });
+        assert_eq!(
+            c.validate(),
+            Ok(()),
+            "textured copies alone are clutter enough"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

@@ -37,7 +37,7 @@ pub use config::{
 };
 pub use data::{load_synth_models, sampler_config, CropBatch};
 pub use detect::{
-    train_detector, validate_detector, ClutterConfig, DetectNetwork, DetectSummary,
+    scene_sampler, train_detector, validate_detector, ClutterConfig, DetectNetwork, DetectSummary,
     DetectTrainConfig, SceneConfig, TableConfig,
 };
 pub use log::{LogRow, TrainLog};
