@@ -16,21 +16,21 @@ use dpod_eval::{EvalConfig, EvalModels};
 use dpod_tests::{data_dir, gpu};
 
 /// Measured with ground-truth boxes (383 crops, 380 poses, 365 targets; the eggbox after
-/// stage 6, the can and the cat after stage 5, the driller after stage 4, the others after
-/// stage 3, the shipped bf16 weights): AR_MSSD 0.137, AR_MSPD 0.461, AR (MSSD + MSPD) 0.299,
-/// ADD(-S) 0.085; mean mask IoU 0.696 against 0.592 for the box as the mask; median
-/// correspondence error 29.8 mm against 49.2 mm for the model centre as every prediction (0.61
-/// of it). After stage 3 everywhere: AR 0.233, 0.71 of the centre's error.
+/// stage 7, the can and the cat after stage 5, the driller and the glue after stage 4, the
+/// others after stage 3, the shipped bf16 weights): AR_MSSD 0.150, AR_MSPD 0.479, AR (MSSD +
+/// MSPD) 0.315, ADD(-S) 0.101; mean mask IoU 0.696 against 0.592 for the box as the mask;
+/// median correspondence error 29.7 mm against 49.2 mm for the model centre as every
+/// prediction (0.60 of it). After stage 3 everywhere: AR 0.233, 0.71 of the centre's error.
 const GT_FLOORS: Floors = Floors {
-    ar: 0.27,
-    ar_mspd: 0.42,
-    corr_over_centre: 0.64,
+    ar: 0.29,
+    ar_mspd: 0.44,
+    corr_over_centre: 0.62,
 };
 /// With the built-in detector's boxes (the MobileNetV2-backbone detector after its table-plane
-/// stage 2; 327 poses, 189 crops on an instance of their object): AR_MSSD 0.067, AR_MSPD 0.211,
-/// AR 0.139 (0.104 after its stage 1, 0.038 with the earlier plain detector), ADD(-S) 0.044,
-/// mean mask IoU 0.748 against 0.513 for the box, median correspondence error 30.3 mm against
-/// the centre's 47.0 mm over 186 of those crops (0.64 of it).
+/// stage 2; 327 poses, 189 crops on an instance of their object): AR_MSSD 0.073, AR_MSPD 0.217,
+/// AR 0.145 (0.104 after its stage 1, 0.038 with the earlier plain detector), ADD(-S) 0.055,
+/// mean mask IoU 0.747 against 0.513 for the box, median correspondence error 30.5 mm against
+/// the centre's 47.3 mm over 186 of those crops (0.64 of it).
 const BUILTIN_FLOORS: Floors = Floors {
     ar: 0.12,
     ar_mspd: 0.19,

@@ -17,7 +17,11 @@
 //! 2-core machine): the can, whose ground-truth poses give the cameras, gains (AR_MSSD
 //! 0.438 -> 0.537, AR_MSPD 0.512 -> 0.650) more than the driller (AR_MSPD 0.412 -> 0.312, the
 //! same two sets) and the cat (AR_MSSD 0.138 -> 0.100) lose. With the eggbox after stage 6:
-//! 0.2950 -> 0.2992 (104 s), the per-object changes as before. The driller's loss is the
+//! 0.2950 -> 0.2992 (104 s), the per-object changes as before. With the eggbox after stage 7
+//! and the glue after stage 4: 0.3150 -> 0.3192 (26 s). With the holepuncher's and the duck's
+//! specular stage 4 too (better per view on all 50 images, not shipped): 0.3358 -> 0.3258, the
+//! duck (AR_MSPD 0.786 -> 0.657) and the holepuncher (0.113 -> 0.062) following their pair's
+//! other view; with the holepuncher's alone 0.3225 -> 0.3225. The driller's loss is the
 //! refiner following that view pair's predictions, still open in issue 17.
 use std::collections::BTreeSet;
 use std::path::PathBuf;
