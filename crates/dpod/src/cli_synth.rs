@@ -618,14 +618,10 @@ fn write_detector_scenes(args: &SynthCropsArgs, config: &Path) -> Result<()> {
             .enumerate()
         {
             let k = done + i;
-            let img = dpod::data::RgbImage {
-                width: w as u32,
-                height: h as u32,
-                data: smp.rgb.clone(),
-            };
-            dpod::data::save_rgb_png(&args.out.join(format!("{k:06}.png")), &img)?;
-            let mut drawn = dpod::overlay::to_image(w, h, &smp.rgb)
+            let image = dpod::overlay::to_image(w, h, &smp.rgb)
                 .context("a scene image of the wrong size")?;
+            dpod_plot::save_png_atomic(&image, &args.out.join(format!("{k:06}.png")))?;
+            let mut drawn = image;
             let rect = |img: &mut image::RgbImage, b: &[f32; 4], colour: [u8; 3]| {
                 let (x0, y0) = (b[0].floor() as i64, b[1].floor() as i64);
                 let (x1, y1) = (b[2].ceil() as i64, b[3].ceil() as i64);

@@ -1,8 +1,8 @@
 //! Fixed cost of one compute dispatch on the default adapter: `N` dispatches of the runtime's
 //! `axpy` self-test kernel recorded into one [`dpod_gpu::Batch`] and submitted together, for a
 //! few element counts (one workgroup of 64 invocations up to many), wall time per dispatch,
-//! median of 5 runs. The training step records ~400 dispatches (issue 15), so this cost times
-//! 400 is what fusing dispatches can save.
+//! median of 5 runs. The LM-O training step records ~834 dispatches (issue 15;
+//! `DPOD_GPU_PROFILE=1`), so this cost times their number is what fusing dispatches can save.
 //!
 //! `cargo bench -p dpod-gpu --bench dispatch [-- N]` (default 400).
 use std::time::Instant;

@@ -26,8 +26,14 @@ pub struct Photometric {
     /// Rendered, not applied to the image: each sample's light gets a Blinn-Phong highlight
     /// ([`dpod_render::Light::specular`]) of strength uniform in `0..specular` and exponent
     /// 2^(2..7) (0, the default, draws nothing, so a stream of samples without it is
-    /// unchanged).
+    /// unchanged). Not serialised at 0, so the config of a run from before it compares
+    /// equal on `--resume`.
+    #[serde(skip_serializing_if = "is_zero")]
     pub specular: f32,
+}
+
+fn is_zero(v: &f32) -> bool {
+    *v == 0.0
 }
 
 impl Default for Photometric {

@@ -651,6 +651,9 @@ mod tests {
             serde_json::from_str::<TrainConfig>(&serde_json::to_string(&back).unwrap()).unwrap(),
             back
         );
+        // `specular` (added later) is absent at 0: such a run's config, as its checkpoint
+        // holds it, compares equal on `--resume`.
+        assert!(!serde_json::to_string(&back).unwrap().contains("specular"));
         let typo = json.replace(
             r#""sampler":{"#,
             r#""sampler":{"photometric":{"whitebalance":0.1},"#,

@@ -103,14 +103,21 @@ pub struct ClutterConfig {
     /// `texture_count` images of the folder `textures` (relative to the config file), drawn by
     /// the run's seed, projected along the axis of each vertex normal's largest component
     /// and repeated every `tile` mm (a range; drawn per copy), as printed packaging, labels
-    /// and wood grain cover the real scenes' other objects.
+    /// and wood grain cover the real scenes' other objects. None of these four is serialised
+    /// at its default, so the config of a run from before them compares equal on `--resume`.
     #[serde(default, skip_serializing_if = "is_zero_count")]
     pub textured: usize,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub textures: Option<PathBuf>,
-    #[serde(default = "default_table_textures")]
+    #[serde(
+        default = "default_table_textures",
+        skip_serializing_if = "is_default_texture_count"
+    )]
     pub texture_count: usize,
-    #[serde(default = "default_clutter_tile")]
+    #[serde(
+        default = "default_clutter_tile",
+        skip_serializing_if = "is_default_clutter_tile"
+    )]
     pub tile: [f64; 2],
 }
 
@@ -124,6 +131,14 @@ fn default_clutter_tile() -> [f64; 2] {
 
 fn is_zero_count(n: &usize) -> bool {
     *n == 0
+}
+
+fn is_default_texture_count(n: &usize) -> bool {
+    *n == default_table_textures()
+}
+
+fn is_default_clutter_tile(t: &[f64; 2]) -> bool {
+    *t == default_clutter_tile()
 }
 
 impl ClutterConfig {
@@ -1064,6 +1079,12 @@ mod tests {
         let back: DetectTrainConfig = serde_json::from_str(&given).unwrap();
         let k = back.scenes.clutter.clone().expect("clutter");
         assert_eq!((k.max_count, k.colours, k.exclude.len()), (2, 3, 0));
+        // The textured fields are absent at their defaults: an earlier run's config, as its
+        // checkpoint holds it, compares equal on `--resume`.
+        let again = serde_json::to_string(&back).unwrap();
+        for field in ["textured", "textures", "texture_count", "tile"] {
+            assert!(!again.contains(field), "{field} in {again}");
+        }
         assert_eq!(back.validate(), Ok(()));
         c.scenes.clutter = Some(ClutterConfig {
             max_count: 0,
