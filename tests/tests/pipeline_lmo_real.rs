@@ -13,6 +13,7 @@ use dpod::estimate::{estimate_scene, DetectionSource, NetworksConfig, StageTimes
 use dpod::pipeline::{Pipeline, Variant};
 use dpod_data::{BopDataset, Scene};
 use dpod_eval::{EvalConfig, EvalModels};
+use dpod_geometry::PnpRansacOptions;
 use dpod_tests::{data_dir, gpu};
 
 /// Measured with ground-truth boxes (383 crops, 380 poses, 365 targets; the eggbox after
@@ -80,7 +81,13 @@ fn estimate_and_evaluate(builtin: bool) -> Option<(dpod_eval::EvalReport, CropFi
                     .get(&res.im_id)
                     .map(Vec::as_slice)
                     .unwrap_or_default();
-                let q = crop_quality(&mut truth, &image.camera, gts, &res.crops)?;
+                let q = crop_quality(
+                    &mut truth,
+                    &image.camera,
+                    gts,
+                    &res.crops,
+                    PnpRansacOptions::default().threshold,
+                )?;
                 quality.extend(q.into_iter().flatten());
                 Ok(())
             },

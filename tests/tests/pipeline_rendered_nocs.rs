@@ -85,6 +85,7 @@ fn perfect_correspondences_give_full_recall_for_both_variants() {
                     &image.camera,
                     gt,
                     &pipeline.last_correspondences,
+                    pipeline.pnp.threshold,
                 )
                 .unwrap();
                 assert_eq!(q.len(), detections.len());
@@ -92,6 +93,28 @@ fn perfect_correspondences_give_full_recall_for_both_variants() {
                     q.into_iter()
                         .map(|q| q.expect("every crop has its instance")),
                 );
+                // Against poses 30 mm off (about 15 px here), the same correspondences
+                // support the "true" pose nowhere.
+                let shifted: Vec<_> = gt
+                    .iter()
+                    .map(|g| {
+                        let mut g = g.clone();
+                        g.cam_t_m2c[0] += 30.0;
+                        g
+                    })
+                    .collect();
+                let off = crop_quality(
+                    &mut truth,
+                    &image.camera,
+                    &shifted,
+                    &pipeline.last_correspondences,
+                    pipeline.pnp.threshold,
+                )
+                .unwrap();
+                for q in off.into_iter().flatten() {
+                    let f = q.true_pose_inliers.unwrap();
+                    assert!(f < 0.05, "{f} of the correspondences fit a pose 30 mm off");
+                }
             }
             assert_eq!(
                 poses.len(),
@@ -153,6 +176,8 @@ fn perfect_correspondences_give_full_recall_for_both_variants() {
             "correspondence error {e} mm of a perfect prediction"
         );
         assert!(c > 20.0, "the centre baseline's error {c} mm");
+        let f = q.true_pose_inliers.unwrap();
+        assert!(f > 0.9, "{f} of perfect correspondences fit the true pose");
     }
     assert!(
         mean_iou > 0.9 && mean_iou > mean_box,

@@ -67,6 +67,9 @@ pub struct EstimateArgs {
     /// print CENet's mean mask IoU against the ground truth rendered through the crops.
     #[arg(long)]
     correspondence_errors: Option<PathBuf>,
+    /// PnP-RANSAC's inlier threshold on the reprojection error (px, > 0; variant rgb).
+    #[arg(long, default_value_t = dpod::geometry::PnpRansacOptions::default().threshold)]
+    pnp_threshold: f64,
 }
 
 /// The JSON written beside the results CSV `out` (`out` with the extension `.json`).
@@ -82,7 +85,7 @@ fn journal_settings(args: &EstimateArgs) -> serde_json::Value {
         d @ ("gt" | "builtin") => d.to_string(),
         f => normalized(std::path::Path::new(f)).display().to_string(),
     };
-    serde_json::json!({
+    let mut settings = serde_json::json!({
         "dpod": env!("CARGO_PKG_VERSION"),
         "dataset": normalized(&args.dataset).display().to_string(),
         "split": args.split,
@@ -95,7 +98,13 @@ fn journal_settings(args: &EstimateArgs) -> serde_json::Value {
         "sampling": args.sampling,
         "camera_poses": args.camera_poses,
         "correspondence_errors": args.correspondence_errors.is_some(),
-    })
+    });
+    // Only where it is not the default, so that the journal of a run from before the option
+    // still resumes.
+    if args.pnp_threshold != dpod::geometry::PnpRansacOptions::default().threshold {
+        settings["pnp_threshold"] = serde_json::json!(args.pnp_threshold);
+    }
+    settings
 }
 
 pub fn run(args: &EstimateArgs) -> Result<()> {
@@ -116,6 +125,12 @@ pub fn run(args: &EstimateArgs) -> Result<()> {
     let camera_poses = dpod::multiview::parse_camera_poses(&args.camera_poses)?;
     if args.refine == "multiview" && args.views == 0 {
         bail!("--views must be at least 1, not 0");
+    }
+    if !(args.pnp_threshold.is_finite() && args.pnp_threshold > 0.0) {
+        bail!(
+            "--pnp-threshold must be a positive number of pixels, not {}",
+            args.pnp_threshold
+        );
     }
     let jpath = json_path(&args.out);
     let journal_path = Journal::path_for(&args.out);
@@ -200,6 +215,7 @@ pub fn run(args: &EstimateArgs) -> Result<()> {
     predictor.check_variant(variant)?;
     let mut pipeline = Pipeline::new(predictor, variant);
     pipeline.crop_size = pipeline.predictor.crop_size()?;
+    pipeline.pnp.threshold = args.pnp_threshold;
     let mut source = match file_detections {
         Some(d) => DetectionSource::File(d),
         None if args.detections == "gt" => DetectionSource::GroundTruth,
@@ -275,10 +291,14 @@ pub fn run(args: &EstimateArgs) -> Result<()> {
                         .get(&res.im_id)
                         .map(Vec::as_slice)
                         .unwrap_or_default();
-                    let q = dpod::crop_quality::crop_quality(truth, &image.camera, gts, &res.crops)
-                        .with_context(|| {
-                            format!("scene {sid} image {}: crop figures", res.im_id)
-                        })?;
+                    let q = dpod::crop_quality::crop_quality(
+                        truth,
+                        &image.camera,
+                        gts,
+                        &res.crops,
+                        args.pnp_threshold,
+                    )
+                    .with_context(|| format!("scene {sid} image {}: crop figures", res.im_id))?;
                     quality.extend(q.into_iter().flatten());
                 }
                 if let Some(dir) = &args.vis {
@@ -462,18 +482,39 @@ fn write_correspondence_errors(
         v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
     };
     let n = quality.len().max(1) as f64;
+    let mut inliers: Vec<f64> = quality
+        .iter()
+        .filter_map(|q| q.2.true_pose_inliers)
+        .collect();
     eprintln!(
         "{} crops with ground truth: mean mask IoU {:.3} (the detection box as a mask {:.3}), \
          median correspondence error {:.1} mm over {} crops (the model centre as every \
-         prediction {:.1} mm) -> {}",
+         prediction {:.1} mm), median true-pose inlier fraction {:.3} -> {}",
         quality.len(),
         quality.iter().map(|q| q.2.mask_iou).sum::<f64>() / n,
         quality.iter().map(|q| q.2.box_iou).sum::<f64>() / n,
         median(&mut errors),
         errors.len(),
         median(&mut centre),
+        median(&mut inliers),
         path.display()
     );
+    let mut per_object: std::collections::BTreeMap<u32, Vec<_>> = Default::default();
+    for (_, _, q) in quality {
+        per_object.entry(q.obj_id).or_default().push(q);
+    }
+    for (id, qs) in per_object {
+        let mut errors: Vec<f64> = qs.iter().filter_map(|q| q.corr_err_mm).collect();
+        let mut inliers: Vec<f64> = qs.iter().filter_map(|q| q.true_pose_inliers).collect();
+        eprintln!(
+            "  object {id}: {} crops, mean mask IoU {:.3}, median correspondence error {:.1} mm, \
+             median true-pose inlier fraction {:.3}",
+            qs.len(),
+            qs.iter().map(|q| q.mask_iou).sum::<f64>() / qs.len() as f64,
+            median(&mut errors),
+            median(&mut inliers),
+        );
+    }
     Ok(())
 }
 

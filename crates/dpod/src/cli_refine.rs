@@ -53,6 +53,11 @@ pub struct RefineArgs {
     /// Iteration cap of the optimiser.
     #[arg(long, default_value_t = 80)]
     iterations: usize,
+    /// A view keeps its own estimate where that estimate's score (eq. 7, lower is better) is
+    /// below this fraction of the joint pose's (`RefineConfig::keep_initial_below`): 0 turns
+    /// the rule off, 1 keeps every own estimate that explains the view better.
+    #[arg(long, default_value_t = RefineConfig::default().keep_initial_below)]
+    keep_initial_below: f64,
 }
 
 pub fn run(args: &RefineArgs) -> Result<()> {
@@ -64,6 +69,12 @@ pub fn run(args: &RefineArgs) -> Result<()> {
         bail!(
             "--iterations must be between 1 and 100000, not {}",
             args.iterations
+        );
+    }
+    if !(0.0..=1.0).contains(&args.keep_initial_below) {
+        bail!(
+            "--keep-initial-below must be between 0 and 1, not {}",
+            args.keep_initial_below
         );
     }
     outputs::check_distinct(
@@ -88,6 +99,7 @@ pub fn run(args: &RefineArgs) -> Result<()> {
     let mut models = refine_models(&ctx, &ds, &infos, nets.networks.keys().copied())?;
     let cfg = RefineConfig {
         max_iterations: args.iterations,
+        keep_initial_below: args.keep_initial_below,
         ..Default::default()
     };
     let scenes = {

@@ -30,6 +30,12 @@ pub struct CropQuality {
     pub corr_err_mm: Option<f64>,
     /// The same error for the model's bounding-box centre predicted at those pixels.
     pub centre_err_mm: Option<f64>,
+    /// The support of the true pose among the crop's correspondences, as PnP-RANSAC counts
+    /// it: the fraction of them (every predicted pixel, on the object or not) whose model
+    /// point, under the ground-truth pose (its best symmetric equivalent), projects within the
+    /// inlier threshold of its pixel. `None` where the crop has no correspondence. A median
+    /// error can fall while this falls too (heavier tails, more pixels off the object).
+    pub true_pose_inliers: Option<f64>,
 }
 
 /// The ground truth of a set of objects on the GPU, for [`crop_quality`].
@@ -76,12 +82,14 @@ impl GroundTruthModels {
 
 /// Per crop: the figures against the instance of its object in `gts` with the most visible
 /// pixels inside the detection box, or `None` where the image has no visible instance of the
-/// object in the crop.
+/// object in the crop. `inlier_threshold_px`: the reprojection threshold of
+/// [`CropQuality::true_pose_inliers`] (the pipeline's `PnpRansacOptions::threshold`).
 pub fn crop_quality(
     models: &mut GroundTruthModels,
     camera: &Camera,
     gts: &[GtPose],
     crops: &[CropCorrespondences],
+    inlier_threshold_px: f64,
 ) -> Result<Vec<Option<CropQuality>>> {
     let mut views = Vec::new();
     let mut slots = Vec::new();
@@ -92,6 +100,7 @@ pub fn crop_quality(
         let s = c.crop.size as u32;
         let mut v = View::new(Intrinsics { fx, fy, cx, cy }, s, s);
         let mut candidates = Vec::new();
+        let mut poses = Vec::new();
         for g in gts {
             let (Some((frame, _)), Some(mesh)) =
                 (models.objects.get(&g.obj_id), models.models.index(g.obj_id))
@@ -102,6 +111,7 @@ pub fn crop_quality(
                 candidates.push(v.instances.len() as u32);
             }
             let pose = Pose::from_row_major(&g.cam_r_m2c, &g.cam_t_m2c);
+            poses.push(pose);
             v.instances.push(RenderInstance {
                 mesh,
                 rotation: pose.r_row_major(),
@@ -116,7 +126,7 @@ pub fn crop_quality(
             continue;
         }
         views.push(v);
-        slots.push((k, candidates));
+        slots.push((k, candidates, poses));
     }
     let mut out = vec![None; crops.len()];
     if views.is_empty() {
@@ -125,7 +135,7 @@ pub fn crop_quality(
     let rendered = models
         .renderer
         .render(&models.models.store, &views, &Default::default())?;
-    for (r, (k, candidates)) in rendered.iter().zip(&slots) {
+    for (r, (k, candidates, poses)) in rendered.iter().zip(&slots) {
         let c = &crops[*k];
         let (frame, syms) = &models.objects[&c.detection.obj_id];
         let s = c.crop.size;
@@ -181,7 +191,47 @@ pub fn crop_quality(
             box_iou: iou(box_inter, box_union),
             corr_err_mm,
             centre_err_mm,
+            true_pose_inliers: true_pose_inliers(
+                camera,
+                &poses[slot as usize],
+                syms,
+                &c.correspondences,
+                inlier_threshold_px,
+            ),
         });
     }
     Ok(out)
+}
+
+/// See [`CropQuality::true_pose_inliers`]: the largest inlier fraction of `pose` composed with
+/// any of `syms` (the identity when empty).
+fn true_pose_inliers(
+    camera: &Camera,
+    pose: &Pose,
+    syms: &[SymTransform],
+    correspondences: &[dpod_geometry::Correspondence],
+    threshold_px: f64,
+) -> Option<f64> {
+    if correspondences.is_empty() {
+        return None;
+    }
+    let identity = [SymTransform::IDENTITY];
+    let syms = if syms.is_empty() { &identity[..] } else { syms };
+    let best = syms
+        .iter()
+        .map(|s| {
+            let p = pose.compose(&s.as_pose());
+            correspondences
+                .iter()
+                .filter(|c| {
+                    let x = p.transform_point(c.model);
+                    x.z > 0.0
+                        && (camera.project(x) - c.pixel).length_squared()
+                            <= threshold_px * threshold_px
+                })
+                .count()
+        })
+        .max()
+        .unwrap_or(0);
+    Some(best as f64 / correspondences.len() as f64)
 }

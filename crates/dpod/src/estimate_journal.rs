@@ -87,13 +87,15 @@ fn quality_json(q: &CropQuality) -> Value {
         q.mask_iou,
         q.box_iou,
         opt(q.corr_err_mm),
-        opt(q.centre_err_mm)
+        opt(q.centre_err_mm),
+        opt(q.true_pose_inliers)
     ])
 }
 
 fn quality_from(v: &Value) -> Option<CropQuality> {
     let a = v.as_array()?;
-    if a.len() != 5 {
+    // 5 in a journal from before `true_pose_inliers`.
+    if !(5..=6).contains(&a.len()) {
         return None;
     }
     Some(CropQuality {
@@ -102,6 +104,7 @@ fn quality_from(v: &Value) -> Option<CropQuality> {
         box_iou: a[2].as_f64()?,
         corr_err_mm: a[3].as_f64(),
         centre_err_mm: a[4].as_f64(),
+        true_pose_inliers: a.get(5).and_then(Value::as_f64),
     })
 }
 
@@ -328,6 +331,7 @@ mod tests {
             box_iou: 0.25,
             corr_err_mm: Some(1.0 / 3.0),
             centre_err_mm: None,
+            true_pose_inliers: Some(2.0 / 7.0),
         };
         let rec = ImageRecord {
             estimates: vec![est(1, 0.1), est(1, 1.0 / 7.0)],
@@ -375,6 +379,18 @@ mod tests {
         assert!(e.contains("variant") && e.contains("rgbd"), "{e}");
         j.remove().unwrap();
         assert!(!p.exists());
+    }
+
+    #[test]
+    fn crop_figures_of_a_journal_from_before_true_pose_inliers_still_read() {
+        let q = quality_from(&json!([5, 0.5, 0.25, 2.0, null])).unwrap();
+        assert_eq!(
+            (q.obj_id, q.corr_err_mm, q.centre_err_mm),
+            (5, Some(2.0), None)
+        );
+        assert_eq!(q.true_pose_inliers, None);
+        assert!(quality_from(&json!([5, 0.5, 0.25, 2.0])).is_none());
+        assert!(quality_from(&json!([5, 0.5, 0.25, 2.0, 1.0, 0.5, 0.1])).is_none());
     }
 
     #[test]

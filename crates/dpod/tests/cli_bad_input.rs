@@ -151,6 +151,9 @@ fn estimate_refuses_colliding_and_unwritable_outputs_before_any_work() {
         ("--refine", "magic", "--refine"),
         ("--sampling", "nearest", "--sampling"),
         ("--camera-poses", "gt:x", "--camera-poses"),
+        ("--pnp-threshold", "0", "--pnp-threshold"),
+        ("--pnp-threshold", "NaN", "--pnp-threshold"),
+        ("--pnp-threshold", "inf", "--pnp-threshold"),
     ] {
         let o = dpod(&[
             "estimate",
@@ -242,20 +245,26 @@ fn eval_detect_refine_solve_render_refuse_bad_options_and_outputs() {
         s(&results),
     ]);
     assert_refused(&o, &["--out", "is the input --estimates"]);
-    let o = dpod(&[
-        "refine",
-        "--dataset",
-        ds,
-        "--models",
-        DEMO_NETS,
-        "--estimates",
-        s(&results),
-        "--out",
-        s(&d.join("o.csv")),
-        "--iterations",
-        "0",
-    ]);
-    assert_refused(&o, &["--iterations", "0"]);
+    for (opt, val) in [
+        ("--iterations", "0"),
+        ("--keep-initial-below", "1.5"),
+        ("--keep-initial-below", "-0.1"),
+        ("--keep-initial-below", "NaN"),
+    ] {
+        let o = dpod(&[
+            "refine",
+            "--dataset",
+            ds,
+            "--models",
+            DEMO_NETS,
+            "--estimates",
+            s(&results),
+            "--out",
+            s(&d.join("o.csv")),
+            &format!("{opt}={val}"),
+        ]);
+        assert_refused(&o, &[opt, val]);
+    }
     // `dpod solve` option ranges.
     let case = d.join("case.json");
     std::fs::write(

@@ -60,7 +60,10 @@ pub struct RefineConfig {
     /// view's solution (eq. 7's reference) that this view's evidence does not support, not a
     /// refinement of its own. 0 turns the rule off; 1 keeps every estimate that scores better.
     /// 0.5: on the demo sequence the refinement to 1.7 mm scores 0.80 × the view's own 9.5 mm
-    /// estimate and must pass.
+    /// estimate and must pass. On three synthetic static LM-O scenes (`dpod synth
+    /// --static-scene 30 --images 10 --objects-per-image 5`, seeds 1–3, the shipped LM-O CENets,
+    /// 15 pairs) 0.5 took the per-view AR 0.161 to 0.163 and 1 to 0.159 (`dpod refine
+    /// --keep-initial-below`).
     pub keep_initial_below: f64,
     /// In a set of several views, a view's own initial estimate is replaced by the refined
     /// pose only when at least this many views of the set have their own estimate. With fewer,
