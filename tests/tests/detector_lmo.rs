@@ -9,11 +9,12 @@ use dpod::detections::{detect_scene, score_detections, write_bop_detections};
 use dpod::estimate::BuiltinDetector;
 use dpod_tests::{data_dir, gpu};
 
-/// Overall recall at IoU 0.5 on the LM-O images, and mean IoU: measured 0.431 and 0.325 (383
-/// targets in 50 images; after stage 1 alone 0.326 and 0.245; the earlier plain-backbone
+/// Overall recall at IoU 0.5 on the LM-O images, and mean IoU: measured 0.504 and 0.371 after
+/// stage 4 (textured clutter; 383 targets in 50 images; after stage 3 0.454 and 0.358, after
+/// stage 2 0.431 and 0.325, after stage 1 alone 0.326 and 0.245; the earlier plain-backbone
 /// detector: 0.144 and 0.114).
-const RECALL_FLOOR: f64 = 0.40;
-const MEAN_IOU_FLOOR: f64 = 0.30;
+const RECALL_FLOOR: f64 = 0.47;
+const MEAN_IOU_FLOOR: f64 = 0.34;
 
 #[test]
 fn the_shipped_lmo_detector_finds_objects_in_real_images() {

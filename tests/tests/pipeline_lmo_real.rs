@@ -17,25 +17,26 @@ use dpod_geometry::PnpRansacOptions;
 use dpod_tests::{data_dir, gpu};
 
 /// Measured with ground-truth boxes (383 crops, 380 poses, 365 targets; the eggbox after
-/// stage 7, the can and the cat after stage 5, the driller and the glue after stage 4, the
-/// others after stage 3, the shipped bf16 weights): AR_MSSD 0.150, AR_MSPD 0.479, AR (MSSD +
-/// MSPD) 0.315, ADD(-S) 0.101; mean mask IoU 0.696 against 0.592 for the box as the mask;
-/// median correspondence error 29.7 mm against 49.2 mm for the model centre as every
-/// prediction (0.60 of it). After stage 3 everywhere: AR 0.233, 0.71 of the centre's error.
+/// stage 7, the can and the cat after stage 5, the ape after stage 3, the others after stage 4,
+/// the shipped bf16 weights): AR_MSSD 0.162, AR_MSPD 0.482, AR (MSSD + MSPD) 0.322, ADD(-S)
+/// 0.107; mean mask IoU 0.699 against 0.592 for the box as the mask; median correspondence
+/// error 28.7 mm against 49.2 mm for the model centre as every prediction (0.58 of it). After
+/// stage 3 everywhere: AR 0.233, 0.71 of the centre's error.
 const GT_FLOORS: Floors = Floors {
-    ar: 0.29,
-    ar_mspd: 0.44,
-    corr_over_centre: 0.62,
+    ar: 0.30,
+    ar_mspd: 0.45,
+    corr_over_centre: 0.61,
 };
-/// With the built-in detector's boxes (the MobileNetV2-backbone detector after its table-plane
-/// stage 2; 327 poses, 189 crops on an instance of their object): AR_MSSD 0.073, AR_MSPD 0.217,
-/// AR 0.145 (0.104 after its stage 1, 0.038 with the earlier plain detector), ADD(-S) 0.055,
-/// mean mask IoU 0.747 against 0.513 for the box, median correspondence error 30.5 mm against
-/// the centre's 47.3 mm over 186 of those crops (0.64 of it).
+/// With the built-in detector's boxes (the MobileNetV2-backbone detector after its second
+/// textured-clutter stage, stage 4; 282 poses, 207 crops on an instance of their object):
+/// AR_MSSD 0.073, AR_MSPD 0.261, AR 0.167 (0.156 after its stage 3, 0.139 after its stage 2,
+/// 0.104 after its stage 1, 0.038 with the earlier plain detector), ADD(-S) 0.041, mean mask
+/// IoU 0.774 against 0.533 for the box, median correspondence error 27.8 mm against the
+/// centre's 45.4 mm over 206 of those crops (0.61 of it).
 const BUILTIN_FLOORS: Floors = Floors {
-    ar: 0.12,
-    ar_mspd: 0.19,
-    corr_over_centre: 0.72,
+    ar: 0.15,
+    ar_mspd: 0.23,
+    corr_over_centre: 0.67,
 };
 /// How far CENet's real-image masks must beat the box taken as the mask (mean IoU).
 const MASK_OVER_BOX: f64 = 0.05;
