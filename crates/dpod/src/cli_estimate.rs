@@ -242,12 +242,19 @@ pub fn run(args: &EstimateArgs) -> Result<()> {
     } else {
         None
     };
-    // The networks' objects on the GPU, rendered as ground truth for the overlays' NOCS panels
-    // and the crop figures.
+    // The dataset's objects on the GPU (every one with a model file, not only the networks'),
+    // rendered as ground truth for the overlays' NOCS panels and the crop figures: an annotated
+    // object without a network still occludes the others, so a crop's figures do not depend on
+    // which networks run.
     let mut truth = None;
     if args.vis.is_some() || args.correspondence_errors.is_some() {
         pipeline.keep_correspondences = true;
-        let ids: Vec<u32> = nets.networks.keys().copied().collect();
+        let ids: Vec<u32> = infos
+            .keys()
+            .copied()
+            .filter(|&id| ds.model_path(id).is_file())
+            .chain(nets.networks.keys().copied())
+            .collect();
         let models = dpod::models::ObjectModels::load(&ds, &ids, &ctx)?;
         truth = Some(dpod::crop_quality::GroundTruthModels::new(&ctx, models)?);
     }

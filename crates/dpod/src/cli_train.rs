@@ -193,13 +193,18 @@ pub enum StorageArg {
 
 #[derive(Args)]
 #[command(
-    after_help = "Example:\n  dpod convert-weights --input runs/obj_000001/model.safetensors \
-    --out assets/lmo/cenet/obj_000001/model.safetensors --storage bf16"
+    after_help = "Examples:\n  dpod convert-weights --input runs/obj_000001/model.safetensors \
+    --out assets/lmo/cenet/obj_000001/model.safetensors --storage bf16\n  \
+    dpod convert-weights --input stage4/model.safetensors --input stage5/model_average.safetensors \
+    --out soup.safetensors\n\nWith several --input files the output is their mean, tensor by \
+    tensor (batch-norm statistics included; in f64, rounded once per input to f32, in the order \
+    given): a \"model soup\" of runs of one network, e.g. two stages fine-tuned from the same \
+    weights. Every input must be the same network (the same config and tensors)."
 )]
 pub struct ConvertArgs {
-    /// A CENet `model.safetensors` (f32 or bf16).
-    #[arg(long)]
-    input: PathBuf,
+    /// A CENet `model.safetensors` (f32 or bf16); repeat for the mean of several.
+    #[arg(long, required = true)]
+    input: Vec<PathBuf>,
     /// Output file (written atomically; not the input).
     #[arg(long)]
     out: PathBuf,
@@ -207,17 +212,33 @@ pub struct ConvertArgs {
     storage: StorageArg,
 }
 
-/// `dpod convert-weights`: rewrites a CENet's weights in another storage type; the network
-/// still computes in f32.
+/// `dpod convert-weights`: rewrites a CENet's weights in another storage type (the network
+/// still computes in f32), or writes the mean of several runs' weights of one network.
 pub fn run_convert(args: &ConvertArgs) -> Result<()> {
     use dpod::outputs::{check_distinct, prepare_file, NamedPath};
-    crate::cli_synth::check_file("--input", &args.input)?;
-    check_distinct(
-        &[NamedPath::new("--out", &args.out)],
-        &[NamedPath::new("--input", &args.input)],
-    )?;
+    for input in &args.input {
+        crate::cli_synth::check_file("--input", input)?;
+    }
+    let inputs: Vec<NamedPath> = args
+        .input
+        .iter()
+        .map(|p| NamedPath::new("--input", p))
+        .collect();
+    check_distinct(&[NamedPath::new("--out", &args.out)], &inputs)?;
     prepare_file("--out", &args.out)?;
-    let w = dpod_cenet::CenetWeights::load(&args.input)?;
+    let first = dpod_cenet::CenetWeights::load(&args.input[0])?;
+    let mut mean = dpod_train::WeightMean::new(first);
+    for input in &args.input[1..] {
+        let w = dpod_cenet::CenetWeights::load(input)?;
+        mean.add(&w).with_context(|| {
+            format!(
+                "averaging {} with {}",
+                input.display(),
+                args.input[0].display()
+            )
+        })?;
+    }
+    let w = mean.mean;
     let storage = match args.storage {
         StorageArg::F32 => dpod_cenet::Storage::F32,
         StorageArg::Bf16 => dpod_cenet::Storage::Bf16,
@@ -225,9 +246,11 @@ pub fn run_convert(args: &ConvertArgs) -> Result<()> {
     w.save_as(&args.out, storage)
         .with_context(|| format!("writing {}", args.out.display()))?;
     let bytes = std::fs::metadata(&args.out).map(|m| m.len()).unwrap_or(0);
+    let names: Vec<String> = args.input.iter().map(|p| p.display().to_string()).collect();
     println!(
-        "{} -> {} ({:?}, {:.1} MB)",
-        args.input.display(),
+        "{}{} -> {} ({:?}, {:.1} MB)",
+        if names.len() > 1 { "the mean of " } else { "" },
+        names.join(" + "),
         args.out.display(),
         args.storage,
         bytes as f64 / 1e6

@@ -596,3 +596,83 @@ fn demo_object_and_convert_weights_refuse_bad_paths() {
     assert_eq!(std::fs::read(&file).unwrap(), b"keep");
     let _ = std::fs::remove_file(&file);
 }
+
+/// `convert-weights` with several inputs writes their mean, tensor by tensor (batch-norm
+/// statistics included), and refuses inputs that are different networks, naming them.
+#[test]
+fn convert_weights_averages_several_runs_of_one_network() {
+    use dpod_cenet::{CenetConfig, CenetWeights, EncoderKind, InitMode};
+    let dir = tmp("soup");
+    std::fs::create_dir_all(&dir).unwrap();
+    let cfg = CenetConfig::small(EncoderKind::MobilenetV2, 0.5, 64, 16);
+    let (a, b) = (
+        CenetWeights::init(&cfg, 11, InitMode::Random).unwrap(),
+        CenetWeights::init(&cfg, 12, InitMode::Random).unwrap(),
+    );
+    let (pa, pb, mean) = (dir.join("a"), dir.join("b"), dir.join("mean"));
+    a.save(&pa).unwrap();
+    b.save(&pb).unwrap();
+    let out = dpod(&[
+        "convert-weights",
+        "--input",
+        s(&pa),
+        "--input",
+        s(&pb),
+        "--out",
+        s(&mean),
+        "--storage",
+        "f32",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stdout).contains("the mean of"));
+    let m = CenetWeights::load(&mean).unwrap();
+    assert_eq!(m.config, cfg);
+    assert_eq!(m.tensors.len(), a.tensors.len());
+    let mut differing = 0;
+    for (name, (shape, da)) in &a.tensors {
+        let (sb, db) = b.get(name).unwrap();
+        let (sm, dm) = m.get(name).unwrap();
+        assert_eq!((sb, sm), (shape.as_slice(), shape.as_slice()), "{name}");
+        for ((&x, &y), &z) in da.iter().zip(db).zip(dm) {
+            let want = (x as f64 + y as f64) / 2.0;
+            assert!(
+                (z as f64 - want).abs() <= 1e-7 * want.abs().max(1.0),
+                "{name}: mean of {x} and {y} is {want}, got {z}"
+            );
+            differing += usize::from(x != y);
+        }
+    }
+    assert!(
+        differing > 1000,
+        "the two inputs differ in {differing} values"
+    );
+    // A network of another width is refused, naming both files, and the output is kept.
+    let other = dir.join("other");
+    CenetWeights::init(
+        &CenetConfig::small(EncoderKind::MobilenetV2, 0.25, 64, 16),
+        13,
+        InitMode::Random,
+    )
+    .unwrap()
+    .save(&other)
+    .unwrap();
+    let before = std::fs::read(&mean).unwrap();
+    refused(
+        &[
+            "convert-weights",
+            "--input",
+            s(&pa),
+            "--input",
+            s(&other),
+            "--out",
+            s(&mean),
+        ],
+        &[s(&other), "another network"],
+    );
+    assert_eq!(std::fs::read(&mean).unwrap(), before);
+    let _ = std::fs::remove_dir_all(&dir);
+}
