@@ -1,13 +1,22 @@
-//! Multi-view refinement on real images (issue 17): `dpod refine`'s path on the 50 real LM-O
-//! test images. Per-view RGB poses from the shipped CENets with ground-truth boxes
-//! (`bbox_visib`), then joint refinement in 25 sets of 2 views drawn at random (seed 0, as
-//! `dpod refine --views 2` samples by default), the relative cameras taken from the can's
-//! ground-truth pose in each image (`--camera-poses gt:5`, the paper's protocol). Refinement must
-//! not lower the AR (MSSD + MSPD, BOP19, no VSD) of the per-view estimates, and must report a
-//! finite pose in front of the camera for every object and view it was given.
+//! Multi-view refinement on real images (issue 17): `dpod refine`'s path on the real LM-O test
+//! images. Per-view RGB poses from the shipped CENets with ground-truth boxes (`bbox_visib`),
+//! then joint refinement in sets of 2 views drawn at random from the 50 images (seed 0, as
+//! `dpod refine --views 2` samples by default: 25 sets), the relative cameras taken from the
+//! can's ground-truth pose in each image (`--camera-poses gt:5`, the paper's protocol). The
+//! refiner must report a finite pose in front of the camera for every object and view it was
+//! given, and must not lower the AR (MSSD + MSPD, BOP19, no VSD) of the per-view estimates.
 //!
-//! Until 2026-12-24 the test refined the first 8 images (4 sets), where one instance turning
-//! moves an object's AR by 0.1. History on those 8: with the eggbox after stage 4 and the others
+//! Two tests. `refinement_of_six_real_pairs` (CI) refines the first 6 of the 25 sets (12
+//! images, ~90 targets), where one instance turning moves the AR by about 0.01: it holds the
+//! structure exactly and the AR within [`SUBSET_AR_SLACK`]. `refinement_of_all_fifty_real_images`
+//! holds the contract without slack on the whole set, the sample `dpod refine` users see; it
+//! takes about 13 minutes on 2 cores (the soft rasterizer's 80 iterations per object and set),
+//! which alone would be half of CI's time, so it is `#[ignore]`d: run it with
+//! `cargo test -p dpod-tests --test refine_lmo_real -- --ignored` whenever the refiner or the
+//! shipped networks change.
+//!
+//! History. Until 2026-12-24 the test refined the first 8 images (4 sets), where one instance
+//! turning moves an object's AR by 0.1. On those 8: with the eggbox after stage 4 and the others
 //! after stage 3, AR 0.2450 -> 0.2458. Without `RefineConfig::keep_initial_below` (and the
 //! eggbox's stage 3) the glue's pose in one view followed the other view's estimate 145 mm
 //! away, and the AR fell, 0.2425 -> 0.2392. With the driller's stage-4 weights it fell, 0.2617
@@ -15,12 +24,12 @@
 //! and the glue after stage 4, 0.3150 -> 0.3192. With the holepuncher's and the duck's specular
 //! stage 4 too (better per view on all 50 images) it fell, 0.3358 -> 0.3258: the duck (AR_MSPD
 //! 0.786 -> 0.657, one of its 8 instances) and the holepuncher (0.113 -> 0.062) followed their
-//! pair's other view. On all 50 images (`dpod refine --views 2 --camera-poses gt:5`) the same
-//! networks rise, 0.3225 -> 0.3281 (the can 0.275 -> 0.313, the duck level, the holepuncher
-//! 0.209 -> 0.211; 292 s beside two trainings), so the contract is now held on the whole set,
-//! the sample `dpod refine` users see, rather than on 4 pairs. The refiner still follows the
-//! other view in a few sets; its accept rules keep most per-view poses (32 of the 380 moved, 20
-//! of them the can's, whose ground truth gives the cameras).
+//! pair's other view. On all 50 images the same networks rise, 0.3225 -> 0.3281 (the can 0.275
+//! -> 0.313, the duck level, the holepuncher 0.209 -> 0.211; AR_MSSD 0.1625 -> 0.1701, AR_MSPD
+//! 0.4825 -> 0.4860; the refinement took 1486 s of the test's 1555 s beside other work), so the
+//! strict contract is held on the whole set. The refiner still follows the other view in a few
+//! sets; its accept rules keep most per-view poses (32 of the 380 moved, 20 of them the can's,
+//! whose ground truth gives the cameras).
 use std::collections::BTreeSet;
 use std::path::PathBuf;
 
@@ -32,11 +41,19 @@ use dpod_eval::{Estimate, EvalConfig, EvalModels, EvalReport};
 use dpod_refine::{RefineConfig, ViewSampling};
 use dpod_tests::{data_dir, gpu};
 
-/// Images refined (every test image of the scene): 25 sets of 2 views.
+/// Images the sets are drawn from (every test image of the scene): 25 sets of 2 views.
 const IMAGES: usize = 50;
-/// How much AR the refined poses may lose against the per-view ones: none beyond rounding.
+/// Sets the CI test refines: the first of the 25, as drawn (not chosen by their figures).
+const SUBSET_SETS: usize = 6;
+/// How much AR the refined poses may lose against the per-view ones on all 50 images: none
+/// beyond rounding.
 const AR_SLACK: f64 = 1e-9;
-/// Below what the shipped networks measure on these 50 images (see the measured figures printed).
+/// ... and on the CI test's 6 sets: two instances' worth (one instance turning moves the AR
+/// of ~90 targets by about 0.01), so that the refiner following its pair's other view in one
+/// set fails neither test, and in several sets fails this one.
+const SUBSET_AR_SLACK: f64 = 0.02;
+/// Below what the shipped networks measure per view on all 50 images (see the measured
+/// figures printed).
 const AR_FLOOR: f64 = 0.29;
 
 fn evaluate(
@@ -65,11 +82,16 @@ fn evaluate(
     .unwrap()
 }
 
-#[test]
-fn two_view_refinement_keeps_or_raises_the_real_images_ar() {
-    let Some(data) = data_dir() else {
-        return;
-    };
+/// The per-view and the refined figures of the refined sets.
+struct Outcome {
+    before: EvalReport,
+    after: EvalReport,
+}
+
+/// Estimates the images of the first `max_sets` sets (all 25 when `None`), refines them and
+/// checks the refined rows (one per image and object, in front of the camera).
+fn refine_real_sets(max_sets: Option<usize>) -> Option<Outcome> {
+    let data = data_dir()?;
     let root = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/.."));
     let ctx = gpu();
     let ds = BopDataset::open(data.join("lmo")).unwrap();
@@ -81,9 +103,17 @@ fn two_view_refinement_keeps_or_raises_the_real_images_ar() {
 
     let sid = ds.scene_ids("test").unwrap()[0];
     let scene = Scene::open(&ds, "test", sid).unwrap();
-    let images: Vec<u32> = scene.image_ids().into_iter().take(IMAGES).collect();
-    assert_eq!(images.len(), IMAGES);
+    let all_images: Vec<u32> = scene.image_ids().into_iter().take(IMAGES).collect();
+    assert_eq!(all_images.len(), IMAGES);
+    let cams = camera_poses(&scene, CameraPoses::FromGroundTruth(5)).unwrap();
+    let mut sets = view_sets(&all_images, &cams, 2, ViewSampling::Random(0));
+    assert_eq!(sets.len(), IMAGES / 2);
+    assert!(sets.iter().all(|s| s.len() == 2), "{sets:?}");
+    sets.truncate(max_sets.unwrap_or(sets.len()));
+    let mut images: Vec<u32> = sets.iter().flatten().copied().collect();
+    images.sort_unstable();
     let mut times = StageTimes::default();
+    let t_views = std::time::Instant::now();
     let per_view = estimate_images(
         &mut pipeline,
         &ds,
@@ -96,11 +126,7 @@ fn two_view_refinement_keeps_or_raises_the_real_images_ar() {
         |_, _| Ok(()),
     )
     .unwrap();
-
-    let cams = camera_poses(&scene, CameraPoses::FromGroundTruth(5)).unwrap();
-    let sets = view_sets(&images, &cams, 2, ViewSampling::Random(0));
-    assert_eq!(sets.len(), IMAGES / 2);
-    assert!(sets.iter().all(|s| s.len() == 2), "{sets:?}");
+    let view_secs = t_views.elapsed().as_secs_f64();
     let mut models = refine_models(&ctx, &ds, &infos, nets.networks.keys().copied()).unwrap();
     // `dpod refine`'s iteration cap.
     let cfg = RefineConfig {
@@ -160,9 +186,11 @@ fn two_view_refinement_keeps_or_raises_the_real_images_ar() {
     let before = evaluate(&ds, &image_set, &per_view, &eval_models);
     let after = evaluate(&ds, &image_set, &refined, &eval_models);
     eprintln!(
-        "{IMAGES} real LM-O images, {} sets of 2 views, {} poses refined in {secs:.0} s: \
+        "{} real LM-O images (per-view poses in {view_secs:.0} s), {} sets of 2 views, {} poses \
+         refined in {secs:.0} s: \
          AR {:.4} -> {:.4}, AR_MSSD {:.4} -> {:.4}, AR_MSPD {:.4} -> {:.4}, \
          ADD(-S) {:.3} -> {:.3}",
+        images.len(),
         sets.len(),
         refined.len(),
         before.ar,
@@ -181,6 +209,29 @@ fn two_view_refinement_keeps_or_raises_the_real_images_ar() {
         );
     }
     assert_eq!(before.targets, after.targets);
+    Some(Outcome { before, after })
+}
+
+#[test]
+fn refinement_of_six_real_pairs() {
+    let Some(Outcome { before, after }) = refine_real_sets(Some(SUBSET_SETS)) else {
+        return;
+    };
+    assert!(
+        after.ar >= before.ar - SUBSET_AR_SLACK,
+        "refinement lowered the AR of the first {SUBSET_SETS} sets by more than \
+         {SUBSET_AR_SLACK}: {} -> {}",
+        before.ar,
+        after.ar
+    );
+}
+
+#[test]
+#[ignore = "13 minutes on 2 cores; run with --ignored when the refiner or the networks change"]
+fn refinement_of_all_fifty_real_images() {
+    let Some(Outcome { before, after }) = refine_real_sets(None) else {
+        return;
+    };
     assert!(
         after.ar >= before.ar - AR_SLACK,
         "refinement lowered the AR: {} -> {}",

@@ -70,6 +70,34 @@ pub struct EstimateArgs {
     /// PnP-RANSAC's inlier threshold on the reprojection error (px, > 0; variant rgb).
     #[arg(long, default_value_t = dpod::geometry::PnpRansacOptions::default().threshold)]
     pnp_threshold: f64,
+    /// PnP's last refinement (variant rgb): `reprojection` (RANSAC's own refit), or
+    /// `object-space[:FACTOR]` (then a refit of the 3D points' offsets from the pixels' lines
+    /// of sight, inliers within FACTOR × the pixel threshold at the pose's depth, default 2;
+    /// without the far bias that noise in the predicted coordinates gives the reprojection
+    /// error, see `dpod_geometry::object_space`).
+    #[arg(long, default_value = "reprojection")]
+    pnp_refit: String,
+}
+
+/// Parses `--pnp-refit`.
+fn parse_pnp_refit(s: &str) -> Result<dpod::geometry::PnpRefit> {
+    use dpod::geometry::PnpRefit;
+    let bad = || {
+        anyhow::anyhow!(
+            "--pnp-refit must be reprojection or object-space[:FACTOR] with FACTOR > 0, not {s:?}"
+        )
+    };
+    match s.split_once(':') {
+        None if s == "reprojection" => Ok(PnpRefit::Reprojection),
+        None if s == "object-space" => Ok(PnpRefit::ObjectSpace { factor: 2.0 }),
+        Some(("object-space", f)) => match f.parse::<f64>() {
+            Ok(factor) if factor.is_finite() && factor > 0.0 => {
+                Ok(PnpRefit::ObjectSpace { factor })
+            }
+            _ => Err(bad()),
+        },
+        _ => Err(bad()),
+    }
 }
 
 /// The JSON written beside the results CSV `out` (`out` with the extension `.json`).
@@ -104,6 +132,9 @@ fn journal_settings(args: &EstimateArgs) -> serde_json::Value {
     if args.pnp_threshold != dpod::geometry::PnpRansacOptions::default().threshold {
         settings["pnp_threshold"] = serde_json::json!(args.pnp_threshold);
     }
+    if args.pnp_refit != "reprojection" {
+        settings["pnp_refit"] = serde_json::json!(args.pnp_refit);
+    }
     settings
 }
 
@@ -132,6 +163,7 @@ pub fn run(args: &EstimateArgs) -> Result<()> {
             args.pnp_threshold
         );
     }
+    let pnp_refit = parse_pnp_refit(&args.pnp_refit)?;
     let jpath = json_path(&args.out);
     let journal_path = Journal::path_for(&args.out);
     let mut outs = vec![
@@ -216,6 +248,7 @@ pub fn run(args: &EstimateArgs) -> Result<()> {
     let mut pipeline = Pipeline::new(predictor, variant);
     pipeline.crop_size = pipeline.predictor.crop_size()?;
     pipeline.pnp.threshold = args.pnp_threshold;
+    pipeline.pnp.refit = pnp_refit;
     let mut source = match file_detections {
         Some(d) => DetectionSource::File(d),
         None if args.detections == "gt" => DetectionSource::GroundTruth,
@@ -603,4 +636,37 @@ fn nocs_panels(
         }
     }
     Ok(panels)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::parse_pnp_refit;
+    use dpod::geometry::PnpRefit;
+
+    #[test]
+    fn pnp_refit_parses_its_two_forms_and_refuses_the_rest() {
+        assert_eq!(
+            parse_pnp_refit("reprojection").unwrap(),
+            PnpRefit::Reprojection
+        );
+        assert_eq!(
+            parse_pnp_refit("object-space").unwrap(),
+            PnpRefit::ObjectSpace { factor: 2.0 }
+        );
+        assert_eq!(
+            parse_pnp_refit("object-space:1.5").unwrap(),
+            PnpRefit::ObjectSpace { factor: 1.5 }
+        );
+        for bad in [
+            "",
+            "object",
+            "object-space:",
+            "object-space:-1",
+            "object-space:inf",
+            "reprojection:1",
+        ] {
+            let e = parse_pnp_refit(bad).unwrap_err().to_string();
+            assert!(e.contains("--pnp-refit"), "{bad:?}: {e}");
+        }
+    }
 }

@@ -154,6 +154,10 @@ fn estimate_refuses_colliding_and_unwritable_outputs_before_any_work() {
         ("--pnp-threshold", "0", "--pnp-threshold"),
         ("--pnp-threshold", "NaN", "--pnp-threshold"),
         ("--pnp-threshold", "inf", "--pnp-threshold"),
+        ("--pnp-refit", "object", "--pnp-refit"),
+        ("--pnp-refit", "object-space:0", "--pnp-refit"),
+        ("--pnp-refit", "object-space:NaN", "--pnp-refit"),
+        ("--pnp-refit", "reprojection:2", "--pnp-refit"),
     ] {
         let o = dpod(&[
             "estimate",

@@ -16,7 +16,7 @@ use dpod_geometry::pose::{exp_so3, rotation_angle_between};
 use dpod_geometry::{
     epnp, icp, kabsch_ransac, p3p_solutions, pnp_ransac, refine_pnp_lm, Camera, DMat3, DVec2,
     DVec3, IcpMethod, IcpOptions, IcpTarget, KabschRansacOptions, MinimalSolver, PnpRansacOptions,
-    Pose, RobustKernel,
+    PnpRefit, Pose, RobustKernel,
 };
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -490,6 +490,7 @@ impl Target for PnpRansacT {
             seed: r.u32() as u64,
             solver,
             lm_iterations: r.usize_in(1, 10),
+            refit: PnpRefit::Reprojection,
         };
         if k == Kind::Hostile && r.u8().is_multiple_of(4) {
             o.threshold = r.f64(10.0);
@@ -497,6 +498,16 @@ impl Target for PnpRansacT {
             o.max_iterations = r.usize_in(0, 50);
             o.min_inliers = r.usize_in(0, 200);
             o.lm_iterations = r.usize_in(0, 10_000);
+        }
+        // Drawn last, so that the inputs before it map to the same cases as before.
+        if r.bool() {
+            o.refit = PnpRefit::ObjectSpace {
+                factor: if k == Kind::Hostile {
+                    r.f64(10.0)
+                } else {
+                    0.5 + 4.0 * unit(&mut r)
+                },
+            };
         }
         let exact = c.truth.filter(|_| {
             c.pw.len() >= 8

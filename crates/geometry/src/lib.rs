@@ -9,6 +9,8 @@
 //! * [`symmetry`]: BOP symmetry sets, their discretisation and the paper's pose disambiguation.
 //! * [`epnp`], [`ransac`], [`pnp_ransac`], [`kabsch`]: pose from 2D–3D / 3D–3D correspondences
 //!   (EPnP, Grunert's P3P as the default minimal solver, LO-RANSAC, Levenberg–Marquardt).
+//! * [`object_space`]: PnP refinement on object-space residuals, for correspondences whose noise
+//!   is in the 3D points (CENet's), where the reprojection error biases the depth.
 //! * [`icp`], [`depth`]: ICP refinement against points back-projected from a depth image.
 //! * [`metrics`]: pose errors as defined by the bop_toolkit and the paper's correspondence error.
 //!
@@ -29,6 +31,7 @@ mod linalg;
 mod lm;
 pub mod metrics;
 pub mod nocs;
+pub mod object_space;
 mod p3p;
 pub mod pnp_ransac;
 pub mod pose;
@@ -50,8 +53,9 @@ pub use metrics::{
     add, adds, correspondence_error, mspd, mssd, rotation_error_deg, translation_error, PointSet,
 };
 pub use nocs::NocsFrame;
+pub use object_space::{refine_pnp_object_space, ObjectSpaceFit, ObjectSpaceOptions};
 pub use p3p::p3p_solutions;
-pub use pnp_ransac::{pnp_ransac, MinimalSolver, PnpRansacOptions};
+pub use pnp_ransac::{pnp_ransac, MinimalSolver, PnpRansacOptions, PnpRefit};
 pub use pose::Pose;
 pub use ransac::{RansacOptions, RansacResult};
 pub use symmetry::{ContinuousSymmetry, SymTransform, Symmetries};

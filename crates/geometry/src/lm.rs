@@ -11,24 +11,50 @@ use rayon::prelude::*;
 
 /// Accumulated cost `Σ|r|²`, upper triangle of `JᵀJ` and `Jᵀr`.
 #[derive(Clone, Copy)]
-struct Acc {
-    cost: f64,
+pub(crate) struct Acc {
+    pub(crate) cost: f64,
     h: [f64; 21],
     g: [f64; 6],
 }
 
 impl Acc {
-    const ZERO: Acc = Acc {
+    pub(crate) const ZERO: Acc = Acc {
         cost: 0.0,
         h: [0.0; 21],
         g: [0.0; 6],
     };
 
-    fn add(mut self, o: Acc) -> Acc {
+    pub(crate) fn add(mut self, o: Acc) -> Acc {
         self.cost += o.cost;
         self.h.iter_mut().zip(o.h).for_each(|(a, b)| *a += b);
         self.g.iter_mut().zip(o.g).for_each(|(a, b)| *a += b);
         self
+    }
+
+    /// Adds a 2-vector residual `(ru, rv)` with Jacobian rows `ju`, `jv` to `JᵀJ` and `Jᵀr`
+    /// (not to the cost).
+    pub(crate) fn push_rows(&mut self, ju: &[f64; 6], ru: f64, jv: &[f64; 6], rv: f64) {
+        let mut k = 0;
+        for a in 0..6 {
+            self.g[a] += ju[a] * ru + jv[a] * rv;
+            for b in a..6 {
+                self.h[k] += ju[a] * ju[b] + jv[a] * jv[b];
+                k += 1;
+            }
+        }
+    }
+
+    pub(crate) fn normal_equations(&self) -> NormalEquations {
+        let mut h = SMatrix::<f64, 6, 6>::zeros();
+        let mut k = 0;
+        for a in 0..6 {
+            for b in a..6 {
+                h[(a, b)] = self.h[k];
+                h[(b, a)] = self.h[k];
+                k += 1;
+            }
+        }
+        (self.cost, h, SVector::<f64, 6>::from_column_slice(&self.g))
     }
 }
 
@@ -60,16 +86,12 @@ fn accumulate(
             let dv = DVec3::new(0.0, cam.fy * iz, -cam.fy * xc.y * iz * iz);
             let wu = xc.cross(du);
             let wv = xc.cross(dv);
-            let ju = [wu.x, wu.y, wu.z, du.x, du.y, du.z];
-            let jv = [wv.x, wv.y, wv.z, dv.x, dv.y, dv.z];
-            let mut k = 0;
-            for a in 0..6 {
-                acc.g[a] += ju[a] * r.x + jv[a] * r.y;
-                for b in a..6 {
-                    acc.h[k] += ju[a] * ju[b] + jv[a] * jv[b];
-                    k += 1;
-                }
-            }
+            acc.push_rows(
+                &[wu.x, wu.y, wu.z, du.x, du.y, du.z],
+                r.x,
+                &[wv.x, wv.y, wv.z, dv.x, dv.y, dv.z],
+                r.y,
+            );
         }
     }
     acc
@@ -86,7 +108,7 @@ fn cost_and_normal_eq(
     pw: &[DVec3],
     idx: Option<&[usize]>,
     with_jac: bool,
-) -> (f64, SMatrix<f64, 6, 6>, SVector<f64, 6>) {
+) -> NormalEquations {
     let acc = match idx {
         Some(ix) if ix.len() > PAR_CHUNK => ix
             .par_chunks(PAR_CHUNK)
@@ -112,16 +134,7 @@ fn cost_and_normal_eq(
             .fold(Acc::ZERO, Acc::add),
         None => accumulate(cam, p, uv, pw, 0..pw.len(), with_jac),
     };
-    let mut h = SMatrix::<f64, 6, 6>::zeros();
-    let mut k = 0;
-    for a in 0..6 {
-        for b in a..6 {
-            h[(a, b)] = acc.h[k];
-            h[(b, a)] = acc.h[k];
-            k += 1;
-        }
-    }
-    (acc.cost, h, SVector::<f64, 6>::from_column_slice(&acc.g))
+    acc.normal_equations()
 }
 
 /// Minimises `Σ |project(R X_i + t) − x_i|²` over the pose, from `init`, by
@@ -167,9 +180,26 @@ pub(crate) fn lm_unchecked(
     init: &Pose,
     max_iterations: usize,
 ) -> Pose {
+    lm_loop(init, max_iterations, |p, with_jac| {
+        cost_and_normal_eq(cam, p, uv, pw, idx, with_jac)
+    })
+}
+
+/// The normal equations of a least-squares cost at a pose: `(Σ|r|², JᵀJ, Jᵀr)` for the
+/// left perturbation `exp(ω)·(R, t) + δ`, parameters `(ω, δ)`.
+pub(crate) type NormalEquations = (f64, SMatrix<f64, 6, 6>, SVector<f64, 6>);
+
+/// Levenberg–Marquardt over SE(3) on any cost given by its normal equations (`with_jac`
+/// false: only the cost is needed), from `init`, at most `max_iterations` (capped at
+/// [`MAX_LM_ITERATIONS`]), stopping on a relative decrease below 1e-10.
+pub(crate) fn lm_loop(
+    init: &Pose,
+    max_iterations: usize,
+    normal_equations: impl Fn(&Pose, bool) -> NormalEquations,
+) -> Pose {
     let mut pose = *init;
     let mut lambda = 1e-4;
-    let (mut cost, mut h, mut g) = cost_and_normal_eq(cam, &pose, uv, pw, idx, true);
+    let (mut cost, mut h, mut g) = normal_equations(&pose, true);
     for _ in 0..max_iterations.min(MAX_LM_ITERATIONS) {
         let mut a = h;
         for d in 0..6 {
@@ -191,14 +221,14 @@ pub(crate) fn lm_unchecked(
             er * pose.t + dt,
         );
         let c2 = if cand.is_finite() {
-            cost_and_normal_eq(cam, &cand, uv, pw, idx, false).0
+            normal_equations(&cand, false).0
         } else {
             f64::NAN
         };
         if c2.is_finite() && c2 < cost {
             let rel = (cost - c2) / cost.max(1e-300);
             pose = cand;
-            (cost, h, g) = cost_and_normal_eq(cam, &pose, uv, pw, idx, true);
+            (cost, h, g) = normal_equations(&pose, true);
             lambda = (lambda * 0.1).max(1e-12);
             if rel < 1e-10 {
                 break;

@@ -5,6 +5,7 @@ use crate::camera::Camera;
 use crate::epnp::epnp_normalized;
 use crate::error::{check_finite2, check_finite3, check_len, GeomError, Result};
 use crate::lm::lm_unchecked;
+use crate::object_space::{refine_pnp_object_space, ObjectSpaceOptions};
 use crate::p3p::{check_normalized, p3p_disambiguated};
 use crate::pose::Pose;
 use crate::ransac::{consensus, Estimator, RansacOptions, RansacResult, Score};
@@ -46,6 +47,26 @@ pub struct PnpRansacOptions {
     pub solver: MinimalSolver,
     /// Levenberg–Marquardt iterations for local optimisation and the final refit.
     pub lm_iterations: usize,
+    /// What the consensus pose is refined on at the end.
+    pub refit: PnpRefit,
+}
+
+/// The last refinement of [`pnp_ransac`]'s pose.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum PnpRefit {
+    /// None beyond RANSAC's own: local optimisation and the final Levenberg–Marquardt on the
+    /// reprojection error of the inliers (right when the noise is in the pixels).
+    #[default]
+    Reprojection,
+    /// Then [`crate::refine_pnp_object_space`] from that pose, for noise in the 3D points
+    /// (dense predicted coordinates): inliers re-chosen by an object-space residual below
+    /// `factor` × the pixel threshold × `t_z / f` of the consensus pose (mm), 5 rounds. Where
+    /// it fails (too few inliers) the consensus pose stands. The result's inliers are the
+    /// reprojection inliers of the refined pose.
+    ObjectSpace {
+        /// The object-space threshold over the pixel threshold's size at the pose's depth.
+        factor: f64,
+    },
 }
 
 impl Default for PnpRansacOptions {
@@ -58,6 +79,7 @@ impl Default for PnpRansacOptions {
             seed: 0,
             solver: MinimalSolver::default(),
             lm_iterations: 10,
+            refit: PnpRefit::default(),
         }
     }
 }
@@ -358,9 +380,30 @@ pub fn pnp_ransac(
         seed: opts.seed,
         ..Default::default()
     };
-    let r = consensus(&est, &ro)?;
+    let mut r = consensus(&est, &ro)?;
     if !(r.model.is_finite() && crate::error::is_rotation(&r.model.r, 1e-6)) {
         return Err(GeomError::Degenerate("PnP-RANSAC: no valid pose"));
+    }
+    if let PnpRefit::ObjectSpace { factor } = opts.refit {
+        if !(factor.is_finite() && factor > 0.0) {
+            return Err(GeomError::InvalidOption(
+                "the object-space refit factor must be positive",
+            ));
+        }
+        let f = 0.5 * (camera.fx + camera.fy);
+        let os = ObjectSpaceOptions {
+            threshold: factor * opts.threshold * r.model.t.z / f,
+            rounds: 5,
+            iterations: est.lm_iterations.max(10),
+            min_inliers: ro.min_inliers,
+        };
+        if let Ok(fit) = refine_pnp_object_space(camera, points_2d, points_3d, &r.model, &os) {
+            if est.in_front(&fit.pose) {
+                r.model = fit.pose;
+                r.inlier_mask = est.inliers(&fit.pose, opts.threshold * opts.threshold);
+                r.num_inliers = r.inlier_mask.iter().filter(|&&b| b).count();
+            }
+        }
     }
     Ok(r)
 }
