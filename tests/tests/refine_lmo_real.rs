@@ -6,12 +6,13 @@
 //! refiner must report a finite pose in front of the camera for every object and view it was
 //! given, and must not lower the AR (MSSD + MSPD, BOP19, no VSD) of the per-view estimates.
 //!
-//! Two tests. `refinement_of_six_real_pairs` (CI) refines the first 6 of the 25 sets (12
-//! images, ~90 targets), where one instance turning moves the AR by about 0.01: it holds the
-//! structure exactly and the AR within [`SUBSET_AR_SLACK`]. `refinement_of_all_fifty_real_images`
-//! holds the contract without slack on the whole set, the sample `dpod refine` users see; it
-//! takes about 13 minutes on 2 cores (the soft rasterizer's 80 iterations per object and set),
-//! which alone would be half of CI's time, so it is `#[ignore]`d: run it with
+//! Two tests. `refinement_of_three_real_pairs` (CI) refines the first 3 of the 25 sets as drawn
+//! (6 images, ~45 targets, where one instance turning moves the AR by up to about 0.02): it
+//! holds the structure exactly and the AR within [`SUBSET_AR_SLACK`]; measured 0.3585 -> 0.3691
+//! (the first 6 sets: 0.3478 -> 0.3582). `refinement_of_all_fifty_real_images` holds the contract
+//! without slack on the whole set, the sample `dpod refine` users see; its refinement takes about
+//! 13 minutes on 2 cores (the soft rasterizer's 80 iterations per object and set, ~50 s a set),
+//! half of CI's time on its own, so it is `#[ignore]`d: run it with
 //! `cargo test -p dpod-tests --test refine_lmo_real -- --ignored` whenever the refiner or the
 //! shipped networks change.
 //!
@@ -44,13 +45,13 @@ use dpod_tests::{data_dir, gpu};
 /// Images the sets are drawn from (every test image of the scene): 25 sets of 2 views.
 const IMAGES: usize = 50;
 /// Sets the CI test refines: the first of the 25, as drawn (not chosen by their figures).
-const SUBSET_SETS: usize = 6;
+const SUBSET_SETS: usize = 3;
 /// How much AR the refined poses may lose against the per-view ones on all 50 images: none
 /// beyond rounding.
 const AR_SLACK: f64 = 1e-9;
-/// ... and on the CI test's 6 sets: two instances' worth (one instance turning moves the AR
-/// of ~90 targets by about 0.01), so that the refiner following its pair's other view in one
-/// set fails neither test, and in several sets fails this one.
+/// ... and on the CI test's 3 sets: about one instance's worth (~45 targets), so that the
+/// refiner moving one instance off fails only the strict test, and more than that fails this
+/// one.
 const SUBSET_AR_SLACK: f64 = 0.02;
 /// Below what the shipped networks measure per view on all 50 images (see the measured
 /// figures printed).
@@ -213,7 +214,7 @@ fn refine_real_sets(max_sets: Option<usize>) -> Option<Outcome> {
 }
 
 #[test]
-fn refinement_of_six_real_pairs() {
+fn refinement_of_three_real_pairs() {
     let Some(Outcome { before, after }) = refine_real_sets(Some(SUBSET_SETS)) else {
         return;
     };

@@ -3,7 +3,8 @@
 //! - `setup`: makes sure a Vulkan adapter exists. Without one, as root on Debian/Ubuntu, it
 //!   installs Mesa's lavapipe (`mesa-vulkan-drivers libvulkan1`); otherwise it prints the
 //!   command to run. Then it asks `dpod info` which adapter dpod will use.
-//! - `test`: `setup`, then every test of the workspace.
+//! - `test`: the Vulkan part of `setup`, one build of every test, `dpod info` from that build,
+//!   then every test of the workspace.
 //! - `bench`: `setup`, then the benchmarks (`cargo bench --workspace`), extra arguments passed on.
 //! - `demo`: `setup`, then `dpod demo` on the bundled demo object and model, both from the one
 //!   release build (`setup` builds `dpod info` in the profile of the command that follows).
@@ -79,10 +80,8 @@ fn is_root() -> bool {
         .is_ok_and(|o| String::from_utf8_lossy(&o.stdout).trim() == "0")
 }
 
-/// `dpod info` is built with `profile` (`release` before `demo`, `bench` and the training
-/// commands, `test` before the tests): the build the next command needs anyway, so that the
-/// workspace compiles once, not twice.
-fn setup(profile: &str) -> Result<(), String> {
+/// Installs lavapipe where no Vulkan driver is present (as root with apt-get), or says how.
+fn ensure_vulkan() -> Result<(), String> {
     if !vulkan_present() && cfg!(target_os = "linux") {
         let install = format!("apt-get install -y {}", APT_PACKAGES.join(" "));
         if is_root() && Path::new("/usr/bin/apt-get").exists() {
@@ -99,6 +98,14 @@ fn setup(profile: &str) -> Result<(), String> {
             ));
         }
     }
+    Ok(())
+}
+
+/// `dpod info` is built with `profile` (`release` before `demo`, `bench` and the training
+/// commands): the build the next command needs anyway, so that the workspace compiles once,
+/// not twice.
+fn setup(profile: &str) -> Result<(), String> {
+    ensure_vulkan()?;
     run(cargo().args([
         "run",
         "--profile",
@@ -109,6 +116,39 @@ fn setup(profile: &str) -> Result<(), String> {
         "--",
         "info",
     ]))
+}
+
+/// The cargo target directory (`cargo metadata`'s `target_directory`).
+fn target_dir() -> Option<PathBuf> {
+    let out = cargo()
+        .args(["metadata", "--no-deps", "--format-version", "1"])
+        .output()
+        .ok()?;
+    let text = String::from_utf8(out.stdout).ok()?;
+    let key = "\"target_directory\":\"";
+    let start = text.find(key)? + key.len();
+    let end = start + text[start..].find('"')?;
+    Some(PathBuf::from(text[start..end].replace("\\\\", "\\")))
+}
+
+/// `cargo xtask test [cargo test args] [-- test args]`: Vulkan, one build of every test (the
+/// feature set of the whole workspace with its dev-dependencies: `cargo run -p dpod` alone
+/// resolves other features for serde, rayon and gltf, and the workspace then compiled twice,
+/// 10 + 5 minutes on 2 cores), `dpod info` from that build, then the tests.
+fn test(extra: &[String]) -> Result<(), String> {
+    ensure_vulkan()?;
+    let split = extra.iter().position(|a| a == "--").unwrap_or(extra.len());
+    run(cargo()
+        .args(["test", "--workspace", "--no-run"])
+        .args(&extra[..split]))?;
+    let exe = format!("dpod{}", std::env::consts::EXE_SUFFIX);
+    match target_dir().map(|d| d.join("debug").join(exe)) {
+        Some(dpod) if dpod.exists() => run(Command::new(dpod).arg("info"))?,
+        _ => setup("test")?,
+    }
+    run(cargo()
+        .args(["test", "--workspace", "--no-fail-fast"])
+        .args(extra))
 }
 
 /// Regenerates the demo object and retrains the demo CENet (see the module docs).
@@ -297,11 +337,7 @@ fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let result = match args.first().map(String::as_str) {
         Some("setup") => setup("test"),
-        Some("test") => setup("test").and_then(|_| {
-            run(cargo()
-                .args(["test", "--workspace", "--no-fail-fast"])
-                .args(&args[1..]))
-        }),
+        Some("test") => test(&args[1..]),
         Some("bench") => setup("bench")
             .and_then(|_| run(cargo().args(["bench", "--workspace"]).args(&args[1..]))),
         Some("demo") => setup("release").and_then(|_| {

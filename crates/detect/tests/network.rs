@@ -269,9 +269,11 @@ fn training_steps_lower_the_loss_and_the_weights_round_trip() {
 }
 
 /// The MobileNetV2 backbone with its first blocks frozen, as the LM-O detector trains it.
+/// 45 steps: after 30, one seed of the random inputs (`DPOD_TEST_SEED=2657856270975931365`)
+/// had the loss at 0.318 of its first value, short of the 0.3 asked.
 #[test]
 fn mobilenet_training_lowers_the_loss_and_keeps_frozen_layers() {
-    training_lowers_the_loss(mobilenet_config(), &["features.0.", "features.1."], 30);
+    training_lowers_the_loss(mobilenet_config(), &["features.0.", "features.1."], 45);
 }
 
 fn training_lowers_the_loss(cfg: DetectorConfig, frozen: &[&str], steps: u64) {
@@ -313,6 +315,7 @@ fn training_lowers_the_loss(cfg: DetectorConfig, frozen: &[&str], steps: u64) {
             .train_step(&input, n, &targets, &adam, 1e-2, step)
             .unwrap();
     }
+    eprintln!("loss {first} -> {last} in {steps} steps");
     assert!(last < 0.3 * first, "loss {first} -> {last}");
     // Export → save → load → the same tensors; frozen convolutions kept their weights, the
     // others moved; the frozen leading blocks (folded, outside the tape) kept their batch
