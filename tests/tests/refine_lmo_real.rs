@@ -10,9 +10,9 @@
 //! (6 images, ~45 targets, where one instance turning moves the AR by up to about 0.02): it
 //! holds the structure exactly and the AR within [`SUBSET_AR_SLACK`]; measured 0.3585 -> 0.3691
 //! (the first 6 sets: 0.3478 -> 0.3582). `refinement_of_all_fifty_real_images` holds the contract
-//! without slack on the whole set, the sample `dpod refine` users see; its refinement takes about
-//! 13 minutes on 2 cores (the soft rasterizer's 80 iterations per object and set, ~50 s a set),
-//! half of CI's time on its own, so it is `#[ignore]`d: run it with
+//! without slack on the whole set, the sample `dpod refine` users see; it takes about 22 minutes
+//! on 2 cores (the soft rasterizer's 80 iterations per object and set, ~50 s a set), most of
+//! CI's 30 minutes on its own, so it is `#[ignore]`d: run it with
 //! `cargo test -p dpod-tests --test refine_lmo_real -- --ignored` whenever the refiner or the
 //! shipped networks change.
 //!
@@ -228,7 +228,7 @@ fn refinement_of_three_real_pairs() {
 }
 
 #[test]
-#[ignore = "13 minutes on 2 cores; run with --ignored when the refiner or the networks change"]
+#[ignore = "22 minutes on 2 cores; run with --ignored when the refiner or the networks change"]
 fn refinement_of_all_fifty_real_images() {
     let Some(Outcome { before, after }) = refine_real_sets(None) else {
         return;
