@@ -44,7 +44,7 @@ use dpod_tests::{data_dir, gpu};
 
 /// Images the sets are drawn from (every test image of the scene): 25 sets of 2 views.
 const IMAGES: usize = 50;
-/// Sets the CI test refines: the first of the 25, as drawn (not chosen by their figures).
+/// Sets the CI test refines: the first 3 of the 25, as drawn (not chosen by their figures).
 const SUBSET_SETS: usize = 3;
 /// How much AR the refined poses may lose against the per-view ones on all 50 images: none
 /// beyond rounding.

@@ -112,10 +112,21 @@ pub fn refine_pnp_object_space(
             "the object-space threshold must be a positive number of mm",
         ));
     }
-    let mut pose = check_init_pose(init)?;
+    let pose = check_init_pose(init)?;
     let norm: Vec<DVec2> = points_2d.iter().map(|&p| camera.normalize(p)).collect();
+    refine_normalized(&norm, points_3d, pose, opts)
+}
+
+/// [`refine_pnp_object_space`] on checked input: normalised pixels `norm`, model points `pw`,
+/// a valid initial pose and a positive finite threshold (`pnp_ransac` has all of them).
+pub(crate) fn refine_normalized(
+    norm: &[DVec2],
+    pw: &[DVec3],
+    mut pose: Pose,
+    opts: &ObjectSpaceOptions,
+) -> Result<ObjectSpaceFit> {
     let min_inliers = opts.min_inliers.max(3);
-    let mut mask = inliers(&pose, &norm, points_3d, opts.threshold);
+    let mut mask = inliers(&pose, norm, pw, opts.threshold);
     for _ in 0..opts.rounds.max(1) {
         let idx: Vec<usize> = (0..mask.len()).filter(|&i| mask[i]).collect();
         if idx.len() < min_inliers {
@@ -125,13 +136,13 @@ pub fn refine_pnp_object_space(
             });
         }
         let next = lm_loop(&pose, opts.iterations.max(1), |p, jac| {
-            normal_equations(p, &norm, points_3d, &idx, jac)
+            normal_equations(p, norm, pw, &idx, jac)
         });
         if !(next.is_finite() && crate::error::is_rotation(&next.r, 1e-6)) {
             return Err(GeomError::NoConvergence("object-space Levenberg–Marquardt"));
         }
         pose = next;
-        let m = inliers(&pose, &norm, points_3d, opts.threshold);
+        let m = inliers(&pose, norm, pw, opts.threshold);
         let same = m == mask;
         mask = m;
         if same {

@@ -5,7 +5,7 @@ use crate::camera::Camera;
 use crate::epnp::epnp_normalized;
 use crate::error::{check_finite2, check_finite3, check_len, GeomError, Result};
 use crate::lm::lm_unchecked;
-use crate::object_space::{refine_pnp_object_space, ObjectSpaceOptions};
+use crate::object_space::{refine_normalized, ObjectSpaceOptions};
 use crate::p3p::{check_normalized, p3p_disambiguated};
 use crate::pose::Pose;
 use crate::ransac::{consensus, Estimator, RansacOptions, RansacResult, Score};
@@ -369,6 +369,13 @@ pub fn pnp_ransac(
     check_finite2("points_2d", points_2d)?;
     check_finite3("points_3d", points_3d)?;
     camera.check()?;
+    if let PnpRefit::ObjectSpace { factor } = opts.refit {
+        if !(factor.is_finite() && factor > 0.0) {
+            return Err(GeomError::InvalidOption(
+                "the object-space refit factor must be positive",
+            ));
+        }
+    }
     let norm: Vec<DVec2> = points_2d.iter().map(|p| camera.normalize(*p)).collect();
     check_normalized(&norm)?;
     let est = estimator(camera, points_2d, points_3d, norm, opts, sample);
@@ -385,11 +392,6 @@ pub fn pnp_ransac(
         return Err(GeomError::Degenerate("PnP-RANSAC: no valid pose"));
     }
     if let PnpRefit::ObjectSpace { factor } = opts.refit {
-        if !(factor.is_finite() && factor > 0.0) {
-            return Err(GeomError::InvalidOption(
-                "the object-space refit factor must be positive",
-            ));
-        }
         let f = 0.5 * (camera.fx + camera.fy);
         let os = ObjectSpaceOptions {
             threshold: factor * opts.threshold * r.model.t.z / f,
@@ -397,7 +399,15 @@ pub fn pnp_ransac(
             iterations: est.lm_iterations.max(10),
             min_inliers: ro.min_inliers,
         };
-        if let Ok(fit) = refine_pnp_object_space(camera, points_2d, points_3d, &r.model, &os) {
+        // The consensus pose is a checked rotation in front of the camera (above), and the
+        // threshold is positive: `factor` was checked before RANSAC ran. One that overflows
+        // to infinity keeps the consensus pose.
+        let fit = os
+            .threshold
+            .is_finite()
+            .then(|| refine_normalized(&est.norm, &est.pw, r.model, &os).ok())
+            .flatten();
+        if let Some(fit) = fit {
             if est.in_front(&fit.pose) {
                 r.model = fit.pose;
                 r.inlier_mask = est.inliers(&fit.pose, opts.threshold * opts.threshold);
