@@ -5,7 +5,7 @@
 Usage (from the repository root; `pip install open3d pillow numpy`):
 
     DPOD_ICP_STARTS=/tmp/icp_starts.json DPOD_DATA=../shared/data \
-        cargo test -p dpod-tests --test icp_ycbv_real -- --nocapture
+        cargo test -p dpod-tests --test integration icp_ycbv_real:: -- --nocapture
     python3 tests/reference/open3d_icp_ycbv.py /tmp/icp_starts.json
 
 The test writes, per setting (5° / 15 mm and 10° / 30 mm off the ground truth), every

@@ -13,7 +13,7 @@
 //! without slack on the whole set, the sample `dpod refine` users see; it takes about 22 minutes
 //! on 2 cores (the soft rasterizer's 80 iterations per object and set, ~50 s a set), most of
 //! CI's 30 minutes on its own, so it is `#[ignore]`d: run it with
-//! `cargo test -p dpod-tests --test refine_lmo_real -- --ignored` whenever the refiner or the
+//! `cargo test -p dpod-tests --test integration refine_lmo_real:: -- --ignored` whenever the refiner or the
 //! shipped networks change.
 //!
 //! History. Until 2026-12-24 the test refined the first 8 images (4 sets), where one instance

@@ -1,6 +1,6 @@
 //! Image load/save tests.
 
-mod common;
+use crate::common;
 
 use std::path::Path;
 

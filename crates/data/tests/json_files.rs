@@ -1,6 +1,6 @@
 //! BOP JSON parsing, writing and malformed-input tests.
 
-mod common;
+use crate::common;
 
 use std::collections::BTreeMap;
 use std::path::Path;

@@ -1,6 +1,6 @@
 //! Parses every BOP file of the data folder (skipped if it is missing).
 
-mod common;
+use crate::common;
 
 use dpod_data::{
     load_depth_mm, load_depth_mm_sized, load_rgb, load_rgb_sized, load_scene_gt_info, BopDataset,

@@ -2,11 +2,12 @@
 //! 60 % outliers, 1 px noise), Kabsch-RANSAC (2 mm noise) and ICP (10k model points) on
 //! LM-O models in random poses; before the timings, the success rate (rotation < 2°,
 //! translation < 2 % of the distance) over 100 seeded trials per configuration at 60 %
-//! outliers, for each minimal solver size.
+//! outliers, for each minimal solver size. Each timing is the median (and the fastest) of 20
+//! timed calls (10 for ICP) after half a second of warm-up (`time_calls`); PnP and Kabsch
+//! cycle through 8 cases.
 #[path = "../tests/common/mod.rs"]
 mod common;
 use common::*;
-use criterion::{criterion_group, BenchmarkId, Criterion};
 use dpod_geometry::*;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -163,13 +164,30 @@ fn success_rates() {
     println!();
 }
 
-fn bench_pnp(c: &mut Criterion) {
+/// Calls `f` for about half a second to warm up, then `samples` times timed one by one, and
+/// prints the median and the fastest call.
+fn time_calls<R>(group: &str, name: &str, samples: usize, mut f: impl FnMut() -> R) {
+    let warm = Instant::now();
+    while warm.elapsed() < Duration::from_millis(500) {
+        std::hint::black_box(f());
+    }
+    let mut t: Vec<f64> = (0..samples)
+        .map(|_| {
+            let s = Instant::now();
+            std::hint::black_box(f());
+            s.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    let fastest = t.iter().copied().fold(f64::INFINITY, f64::min);
+    println!(
+        "{group}/{name}: median {:.3} ms, fastest {fastest:.3} ms ({samples} calls)",
+        median(&mut t)
+    );
+}
+
+fn bench_pnp() {
     let models = models();
     let cam = Camera::lmo();
-    let mut g = c.benchmark_group("pnp_ransac");
-    g.sample_size(20)
-        .warm_up_time(Duration::from_millis(500))
-        .measurement_time(Duration::from_secs(3));
     for n in [1000usize, 5000, 20000] {
         for out in [0.3, 0.6] {
             // 8 different cases (one per model), cycled.
@@ -178,49 +196,37 @@ fn bench_pnp(c: &mut Criterion) {
                 .map(|k| pnp_case(&mut rng, &models[k % models.len()], n, out))
                 .collect();
             let mut k = 0;
-            g.bench_function(
-                BenchmarkId::new(format!("{}pct", (out * 100.0) as u32), n),
-                |b| {
-                    b.iter(|| {
-                        let (_, p2, p3) = &cases[k % cases.len()];
-                        k += 1;
-                        pnp_ransac(&cam, p2, p3, &PnpRansacOptions::default()).ok()
-                    })
-                },
-            );
+            let name = format!("{}pct/{n}", (out * 100.0) as u32);
+            time_calls("pnp_ransac", &name, 20, || {
+                let (_, p2, p3) = &cases[k % cases.len()];
+                k += 1;
+                pnp_ransac(&cam, p2, p3, &PnpRansacOptions::default()).ok()
+            });
         }
     }
-    g.finish();
 }
 
-fn bench_kabsch(c: &mut Criterion) {
+fn bench_kabsch() {
     let models = models();
-    let mut g = c.benchmark_group("kabsch_ransac");
-    g.sample_size(20)
-        .warm_up_time(Duration::from_millis(500))
-        .measurement_time(Duration::from_secs(3));
     for n in [1000usize, 20000] {
         let mut rng = ChaCha8Rng::seed_from_u64(n as u64);
         let cases: Vec<_> = (0..8)
             .map(|k| kabsch_case(&mut rng, &models[k % models.len()], n, 0.6))
             .collect();
         let mut k = 0;
-        g.bench_function(BenchmarkId::new("60pct", n), |b| {
-            b.iter(|| {
-                let (_, pm, pc) = &cases[k % cases.len()];
-                k += 1;
-                let o = KabschRansacOptions {
-                    threshold: 7.5,
-                    ..Default::default()
-                };
-                kabsch_ransac(pm, pc, &o).ok()
-            })
+        time_calls("kabsch_ransac", &format!("60pct/{n}"), 20, || {
+            let (_, pm, pc) = &cases[k % cases.len()];
+            k += 1;
+            let o = KabschRansacOptions {
+                threshold: 7.5,
+                ..Default::default()
+            };
+            kabsch_ransac(pm, pc, &o).ok()
         });
     }
-    g.finish();
 }
 
-fn bench_icp(c: &mut Criterion) {
+fn bench_icp() {
     let Some(dir) = data_dir() else { return };
     let cam = Camera::lmo();
     let mesh = load_model(&dir, 8); // driller
@@ -246,10 +252,6 @@ fn bench_icp(c: &mut Criterion) {
         (r.pose.t - gt.t).length(),
         r.iterations
     );
-    let mut g = c.benchmark_group("icp");
-    g.sample_size(10)
-        .warm_up_time(Duration::from_millis(500))
-        .measurement_time(Duration::from_secs(3));
     for (name, method) in [
         ("point_to_plane", IcpMethod::PointToPlane),
         ("point_to_point", IcpMethod::PointToPoint),
@@ -258,20 +260,18 @@ fn bench_icp(c: &mut Criterion) {
             method,
             ..Default::default()
         };
-        g.bench_function(BenchmarkId::new(name, 10_000), |b| {
-            b.iter(|| icp(&pts, &target, &init, &o).ok())
+        time_calls("icp", &format!("{name}/10000"), 10, || {
+            icp(&pts, &target, &init, &o).ok()
         });
     }
-    g.finish();
 }
-
-criterion_group!(benches, bench_pnp, bench_kabsch, bench_icp);
 
 fn main() {
     // DPOD_BENCH_SUCCESS=0 skips the success-rate table (timings only).
     if std::env::var("DPOD_BENCH_SUCCESS").as_deref() != Ok("0") {
         success_rates();
     }
-    benches();
-    Criterion::default().configure_from_args().final_summary();
+    bench_pnp();
+    bench_kabsch();
+    bench_icp();
 }

@@ -2,8 +2,7 @@
 //! at a random pose (z-buffer rasteriser in tests/common), back-projected with the
 //! object mask and normals from the depth neighbourhood; ICP starts from a 5° / 10 mm
 //! perturbation and must converge to the ground truth.
-mod common;
-use common::*;
+use crate::common::*;
 use dpod_geometry::*;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

@@ -1,7 +1,6 @@
 //! Seeded synthetic Kabsch-RANSAC trials (issue checks): 2 mm noise, 60 % outliers,
 //! 200 trials for 1k and 20k correspondences; ≥ 99 % within 2° and 2 % of the distance.
-mod common;
-use common::*;
+use crate::common::*;
 use dpod_geometry::{kabsch_ransac, rotation_error_deg, Camera, DVec3, KabschRansacOptions};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

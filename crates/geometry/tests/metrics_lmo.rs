@@ -1,6 +1,5 @@
 //! Metrics and symmetry handling on LM-O models (issue checks).
-mod common;
-use common::*;
+use crate::common::*;
 use dpod_geometry::*;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;

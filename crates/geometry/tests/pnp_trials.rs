@@ -1,8 +1,7 @@
 //! Seeded synthetic PnP-RANSAC trials on LM-O model points (issue checks): 1 px noise,
 //! 60 % outliers, 200 trials each for 1k and 20k correspondences; success = rotation
 //! error < 2° and translation error < 2 % of the distance, required in ≥ 99 % of trials.
-mod common;
-use common::*;
+use crate::common::*;
 use dpod_geometry::{
     pnp_ransac, rotation_error_deg, Camera, DVec2, DVec3, MinimalSolver, PnpRansacOptions, Pose,
 };

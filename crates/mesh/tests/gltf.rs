@@ -1,6 +1,6 @@
 //! glTF / GLB reader tests (files are generated in the test).
 
-mod common;
+use crate::common;
 
 use std::path::Path;
 

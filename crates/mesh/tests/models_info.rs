@@ -1,6 +1,6 @@
 //! models_info.json and ModelInfo tests.
 
-mod common;
+use crate::common;
 
 use std::collections::BTreeMap;
 use std::path::Path;

@@ -1,6 +1,6 @@
 //! OBJ reader tests.
 
-mod common;
+use crate::common;
 
 use std::path::Path;
 

@@ -1,6 +1,6 @@
 //! PLY reader/writer tests: encodings, types, layouts, textures, malformed inputs.
 
-mod common;
+use crate::common;
 
 use std::path::Path;
 

@@ -1,6 +1,6 @@
 //! Loads the real BOP models from the data folder (skipped if it is missing).
 
-mod common;
+use crate::common;
 
 use dpod_mesh::{load_mesh, load_models_info, load_ply, ModelInfo};
 

@@ -2,9 +2,8 @@
 //! modalities produce finite inputs, view-sphere rotations stay within their bounds, and table
 //! crops stand the target on a drawn table, seen within the elevation bounds, with neighbours
 //! that occlude it within the occlusion bound.
-mod common;
 
-use common::{checker, model};
+use crate::common::{checker, model};
 use dpod_geometry::{DVec2, DVec3};
 use dpod_synth::{
     Backgrounds, CropFraming, CropSample, CropSampler, CropSamplerConfig, CropTable, Modality,

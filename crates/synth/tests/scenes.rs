@@ -2,9 +2,8 @@
 //! plane's normal, the bottom of its box on the plane), within the distance range, the table
 //! is drawn (and never labelled), the samples depend only on the seed and index, and clutter
 //! is drawn but never labelled.
-mod common;
 
-use common::{checker, model};
+use crate::common::{checker, model};
 use dpod_geometry::{DMat3, DVec3};
 use dpod_mesh::Texture;
 use dpod_render::Intrinsics;
