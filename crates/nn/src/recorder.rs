@@ -755,9 +755,14 @@ impl Recorder {
             return Err(shape_err("upsample of an empty tensor"));
         }
         let out = self.tensor([x.n, oh, ow, x.c])?;
-        let total = out.len();
-        let p = p16(&[u(x.n), u(x.h), u(x.w), u(x.c), u(oh), u(ow), u(total)]);
-        self.dispatch_1d(b, "nn/upsample.wgsl", &[x.into(), (&out).into()], &p, total)?;
+        // Four channels per invocation where they divide (the same arithmetic per channel).
+        let (shader, n) = if x.c.is_multiple_of(4) {
+            ("nn/upsample_v4.wgsl", out.len() / 4)
+        } else {
+            ("nn/upsample.wgsl", out.len())
+        };
+        let p = p16(&[u(x.n), u(x.h), u(x.w), u(x.c), u(oh), u(ow), u(n)]);
+        self.dispatch_1d(b, shader, &[x.into(), (&out).into()], &p, n)?;
         Ok(out)
     }
 
@@ -776,14 +781,15 @@ impl Recorder {
                 dst.shape()
             )));
         }
-        let p = p16(&[u(src.pixels()), u(src.c), u(dst.c), u(c_offset)]);
-        self.dispatch_1d(
-            b,
-            "nn/copy_channels.wgsl",
-            &[src.into(), dst.into()],
-            &p,
-            src.len(),
-        )
+        let bufs = [src.into(), dst.into()];
+        if [src.c, dst.c, c_offset].iter().all(|v| v.is_multiple_of(4)) {
+            // Channel quads: the same copies, a quarter of the invocations.
+            let p = p16(&[u(src.pixels()), u(src.c / 4), u(dst.c / 4), u(c_offset / 4)]);
+            self.dispatch_1d(b, "nn/copy_channels_v4.wgsl", &bufs, &p, src.len() / 4)
+        } else {
+            let p = p16(&[u(src.pixels()), u(src.c), u(dst.c), u(c_offset)]);
+            self.dispatch_1d(b, "nn/copy_channels.wgsl", &bufs, &p, src.len())
+        }
     }
 
     /// Channel concatenation (torch.cat(dim=1)).

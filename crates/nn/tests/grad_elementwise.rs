@@ -197,9 +197,12 @@ fn upsample_reference_backward_matches_finite_differences() {
 fn activation_backward_matches_reference() {
     let ctx = ctx();
     let mut r = rng();
-    let shape = [3, 7, 5, 11];
-    let len: usize = shape.iter().product();
-    for act in [Activation::None, Activation::Relu, Activation::Relu6] {
+    // 1,155 elements: one per invocation; 240: four per invocation.
+    for (shape, act) in [[3, 7, 5, 11], [2, 5, 3, 8]]
+        .into_iter()
+        .flat_map(|s| [Activation::None, Activation::Relu, Activation::Relu6].map(|a| (s, a)))
+    {
+        let len: usize = shape.iter().product();
         // Pre-activations over [-4, 10]: both ReLU6 bounds are crossed, some exact 0 and 6.
         let x: Vec<f32> = (0..len).map(|_| r.random_range(-4.0f32..10.0)).collect();
         let y = reference::activation(&x, act);
@@ -224,17 +227,23 @@ fn activation_backward_matches_reference() {
 fn slice_channels_matches_reference() {
     let ctx = ctx();
     let mut r = rng();
-    let shape = [2, 5, 7, 13];
-    let x = rand_vec(&mut r, shape.iter().product());
-    let xt = Tensor::from_nhwc(&ctx, "x", &x, shape).unwrap();
     let mut rec = recorder(&ctx);
-    for (off, c) in [(0, 13), (0, 4), (4, 9), (12, 1), (3, 5)] {
-        let mut b = ctx.batch("slice test");
-        let s = rec.slice_channels(&mut b, &xt, off, c).unwrap();
-        b.submit();
-        assert_eq!(s.shape(), [2, 5, 7, c]);
-        let want = gr::slice_channels(&f64s(&x), 70, 13, off, c);
-        assert_close(&s.read_nhwc(&ctx).unwrap(), &want, 0.0, "slice");
+    // 13 channels: one per invocation; 16: channel quads where offset and width allow.
+    for (cx, cases) in [
+        (13, &[(0, 13), (0, 4), (4, 9), (12, 1), (3, 5)][..]),
+        (16, &[(0, 16), (4, 8), (12, 4), (0, 4), (2, 6), (8, 5)][..]),
+    ] {
+        let shape = [2, 5, 7, cx];
+        let x = rand_vec(&mut r, shape.iter().product());
+        let xt = Tensor::from_nhwc(&ctx, "x", &x, shape).unwrap();
+        for &(off, c) in cases {
+            let mut b = ctx.batch("slice test");
+            let s = rec.slice_channels(&mut b, &xt, off, c).unwrap();
+            b.submit();
+            assert_eq!(s.shape(), [2, 5, 7, c]);
+            let want = gr::slice_channels(&f64s(&x), 70, cx, off, c);
+            assert_close(&s.read_nhwc(&ctx).unwrap(), &want, 0.0, "slice");
+        }
     }
 }
 
@@ -299,8 +308,13 @@ fn upsample_backward_matches_reference() {
         ([12, 12], [5, 5]),
         ([4, 13], [29, 3]),
     ];
-    for ([h, w], [oh, ow]) in RESIZES.into_iter().chain(extra) {
-        let (n, c) = (3, 5);
+    // 5 channels: one per invocation; 8: four per invocation.
+    for (([h, w], [oh, ow]), c) in RESIZES
+        .into_iter()
+        .chain(extra)
+        .flat_map(|r| [(r, 5), (r, 8)])
+    {
+        let n = 3;
         let dy = rand_vec(&mut r, n * oh * ow * c);
         let want = gr::upsample_bilinear_backward(&f64s(&dy), [n, oh, ow, c], h, w);
         let mut rec = recorder(&ctx);
@@ -326,7 +340,8 @@ fn upsample_backward_matches_reference_for_all_small_sizes() {
     for h in 1..=7 {
         for oh in 1..=15 {
             let (w, ow) = ((oh + h) % 4 + 1, (3 * oh + h) % 13 + 1);
-            let shape = [2, oh, ow, 3];
+            // 3 channels (one per invocation) or 4 (one quad), alternately.
+            let shape = [2, oh, ow, 3 + (h + oh) % 2];
             let dy = rand_vec(&mut r, shape.iter().product());
             let dyt = Tensor::from_nhwc(&ctx, "dy", &dy, shape).unwrap();
             let dx = rec.upsample_bilinear_backward(&mut b, &dyt, h, w).unwrap();
@@ -345,8 +360,11 @@ fn upsample_backward_is_the_adjoint_of_the_gpu_forward() {
     // <up(x), dy> = <x, up^T(dy)> with both sides from the kernels.
     let ctx = ctx();
     let mut r = rng();
-    for ([h, w], [oh, ow]) in [([5, 7], [10, 14]), ([5, 12], [12, 5]), ([9, 4], [4, 11])] {
-        let (n, c) = (2, 3);
+    for (([h, w], [oh, ow]), c) in [([5, 7], [10, 14]), ([5, 12], [12, 5]), ([9, 4], [4, 11])]
+        .into_iter()
+        .flat_map(|r| [(r, 3), (r, 4)])
+    {
+        let n = 2;
         let x = rand_vec(&mut r, n * h * w * c);
         let dy = rand_vec(&mut r, n * oh * ow * c);
         let mut rec = recorder(&ctx);
@@ -370,9 +388,15 @@ fn upsample_backward_is_the_adjoint_of_the_gpu_forward() {
 
 #[test]
 fn add_assign_accumulates_in_place() {
+    // 315 elements: one per invocation; 120: four per invocation.
+    for shape in [[3, 5, 7, 3], [2, 3, 5, 4]] {
+        check_add_assign(shape);
+    }
+}
+
+fn check_add_assign(shape: [usize; 4]) {
     let ctx = ctx();
     let mut r = rng();
-    let shape = [3, 5, 7, 3];
     let len = shape.iter().product();
     let a = rand_vec(&mut r, len);
     let x = rand_vec(&mut r, len);

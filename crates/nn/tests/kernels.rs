@@ -506,9 +506,15 @@ fn conv_writes_a_channel_slice_and_keeps_the_rest() {
 
 #[test]
 fn elementwise_pooling_and_resize_match_cpu() {
+    // 5 channels: the one-channel kernels; 8: the channel-quad ones (resize, concatenation).
+    for shape in [[3, 9, 7, 5], [2, 9, 7, 8]] {
+        check_elementwise_pooling_and_resize(shape);
+    }
+}
+
+fn check_elementwise_pooling_and_resize(shape: [usize; 4]) {
     let ctx = ctx();
     let mut r = rng();
-    let shape = [3, 9, 7, 5];
     let x = rand_vec(&mut r, shape.iter().product::<usize>());
     let y = rand_vec(&mut r, x.len());
     let xt = Tensor::from_nhwc(&ctx, "x", &x, shape).unwrap();

@@ -227,16 +227,7 @@ impl Recorder {
             ConvKind::Gemm | ConvKind::GemmStorage => {
                 let cinp = cin.next_multiple_of(8);
                 let wt_t = self.f32_buffer(&[layer.kh * layer.kw * layer.cout * cinp])?;
-                let count = wt_t.len();
-                p.v[TOTAL] = u(count);
-                let grid = self.ctx().grid_1d(count as u64, 64);
-                self.dispatch_grad(
-                    b,
-                    "nn/grad/conv_transpose_weights.wgsl",
-                    &[&layer.weight, &wt_t],
-                    &p,
-                    grid,
-                )?;
+                self.transpose_weights(b, layer, &wt_t, &mut p)?;
                 let [sh, sw] = s.stride;
                 let nb = w.div_ceil(sw).div_ceil(4);
                 let nby = h.div_ceil(sh);
@@ -317,15 +308,7 @@ impl Recorder {
         let mut p = *geom;
         p.v[CINP] = u(cinp);
         p.v[FLIP] = 1;
-        p.v[TOTAL] = u(wt_t.len());
-        let grid = self.ctx().grid_1d(wt_t.len() as u64, 64);
-        self.dispatch_grad(
-            b,
-            "nn/grad/conv_transpose_weights.wgsl",
-            &[&layer.weight, &wt_t],
-            &p,
-            grid,
-        )?;
+        self.transpose_weights(b, layer, &wt_t, &mut p)?;
         let wtex = self.texture(u(cinp / 4), u(k));
         b.copy_to_texture(&wt_t, &wtex, u(cinp / 4), u(k))?;
         let zero_bias = self.f32_buffer(&[cinp])?;
@@ -655,6 +638,28 @@ impl Recorder {
         }
     }
 
+    /// The dense weights in the dX kernels' layout `[KH][KW][Cout][Cinp]` into `wt_t`
+    /// (`p.v[CINP]`, a multiple of 4, and `p.v[FLIP]` set by the caller; sets `p.v[TOTAL]`).
+    fn transpose_weights(
+        &self,
+        b: &mut Batch<'_>,
+        layer: &Conv2d,
+        wt_t: &GpuBuffer<f32>,
+        p: &mut GradParams,
+    ) -> Result<()> {
+        debug_assert!(p.v[CINP].is_multiple_of(4), "Cinp is a multiple of 4");
+        let quads = wt_t.len() / 4;
+        p.v[TOTAL] = u(quads);
+        let grid = self.ctx().grid_1d(quads as u64, 64);
+        self.dispatch_grad(
+            b,
+            "nn/grad/conv_transpose_weights.wgsl",
+            &[&layer.weight, wt_t],
+            p,
+            grid,
+        )
+    }
+
     /// `grad[e] += Σ_c partial[c][e]` in chunk order.
     fn reduce_chunks(
         &self,
@@ -664,13 +669,13 @@ impl Recorder {
         nchunk: usize,
     ) -> Result<()> {
         let len = grad.len();
-        let p = p16(&[u(len), u(nchunk)]);
-        self.dispatch_1d(
-            b,
-            "nn/grad/conv_grad_reduce.wgsl",
-            &[partial.into(), grad.into()],
-            &p,
-            len,
-        )
+        // Four elements per invocation where they divide (the same sums).
+        let (shader, n) = if len.is_multiple_of(4) {
+            ("nn/grad/conv_grad_reduce_v4.wgsl", len / 4)
+        } else {
+            ("nn/grad/conv_grad_reduce.wgsl", len)
+        };
+        let p = p16(&[u(n), u(nchunk)]);
+        self.dispatch_1d(b, shader, &[partial.into(), grad.into()], &p, n)
     }
 }

@@ -27,14 +27,13 @@ impl Recorder {
             )));
         }
         let dx = self.tensor(y.shape())?;
-        let p = p16(&[u(y.len()), act.code()]);
-        self.dispatch_1d(
-            b,
-            "nn/grad/elem_act_backward.wgsl",
-            &[y.into(), dy.into(), (&dx).into()],
-            &p,
-            y.len(),
-        )?;
+        let bufs = [y.into(), dy.into(), (&dx).into()];
+        let (shader, n) = if y.len().is_multiple_of(4) {
+            ("nn/grad/elem_act_backward_v4.wgsl", y.len() / 4)
+        } else {
+            ("nn/grad/elem_act_backward.wgsl", y.len())
+        };
+        self.dispatch_1d(b, shader, &bufs, &p16(&[u(n), act.code()]), n)?;
         Ok(dx)
     }
 
@@ -54,14 +53,15 @@ impl Recorder {
             )));
         }
         let out = self.tensor([x.n, x.h, x.w, c])?;
-        let p = p16(&[u(x.pixels()), u(c), u(x.c), u(c_offset)]);
-        self.dispatch_1d(
-            b,
-            "nn/grad/elem_slice.wgsl",
-            &[x.into(), (&out).into()],
-            &p,
-            out.len(),
-        )?;
+        let bufs = [x.into(), (&out).into()];
+        if [c, x.c, c_offset].iter().all(|v| v.is_multiple_of(4)) {
+            // Channel quads: the same copies, a quarter of the invocations.
+            let p = p16(&[u(x.pixels()), u(c / 4), u(x.c / 4), u(c_offset / 4)]);
+            self.dispatch_1d(b, "nn/grad/elem_slice_v4.wgsl", &bufs, &p, out.len() / 4)?;
+        } else {
+            let p = p16(&[u(x.pixels()), u(c), u(x.c), u(c_offset)]);
+            self.dispatch_1d(b, "nn/grad/elem_slice.wgsl", &bufs, &p, out.len())?;
+        }
         Ok(out)
     }
 
@@ -126,15 +126,15 @@ impl Recorder {
             )));
         }
         let dx = self.tensor([dy.n, h, w, dy.c])?;
-        let total = dx.len();
-        let p = p16(&[u(dy.n), u(h), u(w), u(dy.c), u(dy.h), u(dy.w), u(total)]);
-        self.dispatch_1d(
-            b,
-            "nn/grad/elem_upsample_backward.wgsl",
-            &[dy.into(), (&dx).into()],
-            &p,
-            total,
-        )?;
+        // Four channels per invocation where they divide: the index and weight arithmetic,
+        // most of the kernel's work, is shared by the quad.
+        let (shader, n) = if dy.c.is_multiple_of(4) {
+            ("nn/grad/elem_upsample_backward_v4.wgsl", dx.len() / 4)
+        } else {
+            ("nn/grad/elem_upsample_backward.wgsl", dx.len())
+        };
+        let p = p16(&[u(dy.n), u(h), u(w), u(dy.c), u(dy.h), u(dy.w), u(n)]);
+        self.dispatch_1d(b, shader, &[dy.into(), (&dx).into()], &p, n)?;
         Ok(dx)
     }
 
@@ -152,13 +152,11 @@ impl Recorder {
                 "add_assign of a tensor into itself (the buffers alias)",
             ));
         }
-        let p = p16(&[u(x.len())]);
-        self.dispatch_1d(
-            b,
-            "nn/grad/elem_add_assign.wgsl",
-            &[acc.into(), x.into()],
-            &p,
-            x.len(),
-        )
+        let (shader, n) = if x.len().is_multiple_of(4) {
+            ("nn/grad/elem_add_assign_v4.wgsl", x.len() / 4)
+        } else {
+            ("nn/grad/elem_add_assign.wgsl", x.len())
+        };
+        self.dispatch_1d(b, shader, &[acc.into(), x.into()], &p16(&[u(n)]), n)
     }
 }

@@ -138,7 +138,9 @@ fn view(groups: usize, pixels: usize, c: usize) -> ([u32; 4], usize) {
 }
 
 impl Recorder {
-    /// Mean / rstd / var of `x` as `[groups, pixels, c]` into a new stats buffer.
+    /// Mean / rstd / var of `x` as `[groups, pixels, c]` into a new stats buffer; with
+    /// `running` (a batch norm: one group), its running statistics are updated in the same
+    /// final pass.
     fn norm_stats(
         &mut self,
         b: &mut Batch<'_>,
@@ -146,6 +148,7 @@ impl Recorder {
         groups: usize,
         pixels: usize,
         eps: f32,
+        running: Option<&BatchNorm>,
     ) -> Result<NormStats> {
         let c = x.c;
         let (v, k) = view(groups, pixels, c);
@@ -160,14 +163,42 @@ impl Recorder {
             &pp,
             parts,
         )?;
-        let pf = p16(&[v[0], v[1], v[2], v[3], u(k), eps.to_bits()]);
-        self.dispatch_1d(
-            b,
-            "nn/grad/norm_stats_final.wgsl",
-            &[(&part).into(), (&buf).into()],
-            &pf,
-            groups * c,
-        )?;
+        match running {
+            None => {
+                let pf = p16(&[v[0], v[1], v[2], v[3], u(k), eps.to_bits()]);
+                self.dispatch_1d(
+                    b,
+                    "nn/grad/norm_stats_final.wgsl",
+                    &[(&part).into(), (&buf).into()],
+                    &pf,
+                    groups * c,
+                )?;
+            }
+            Some(bn) => {
+                debug_assert_eq!(groups, 1, "batch norm statistics have one group");
+                let pf = p16(&[
+                    v[0],
+                    v[1],
+                    v[2],
+                    v[3],
+                    u(k),
+                    eps.to_bits(),
+                    bn.momentum.to_bits(),
+                ]);
+                self.dispatch_1d(
+                    b,
+                    "nn/grad/norm_stats_final_bn.wgsl",
+                    &[
+                        (&part).into(),
+                        (&buf).into(),
+                        (&bn.running_mean).into(),
+                        (&bn.running_var).into(),
+                    ],
+                    &pf,
+                    c,
+                )?;
+            }
+        }
         Ok(NormStats {
             buf,
             groups,
@@ -284,21 +315,23 @@ impl Recorder {
             &pf,
             c,
         )?;
-        let pa = p16(&[v[0], v[1], v[2], u(x.len())]);
-        self.dispatch_1d(
-            b,
-            "nn/grad/norm_grad_apply.wgsl",
-            &[
-                x.into(),
-                dy.into(),
-                (&stats.buf).into(),
-                (&red).into(),
-                gamma.into(),
-                (&dx).into(),
-            ],
-            &pa,
-            x.len(),
-        )?;
+        let bufs = [
+            x.into(),
+            dy.into(),
+            (&stats.buf).into(),
+            (&red).into(),
+            gamma.into(),
+            (&dx).into(),
+        ];
+        if c.is_multiple_of(4) {
+            // Four channels per invocation, the same arithmetic.
+            let quads = x.len() / 4;
+            let pa = p16(&[v[0], v[1], v[2], u(quads)]);
+            self.dispatch_1d(b, "nn/grad/norm_grad_apply_v4.wgsl", &bufs, &pa, quads)?;
+        } else {
+            let pa = p16(&[v[0], v[1], v[2], u(x.len())]);
+            self.dispatch_1d(b, "nn/grad/norm_grad_apply.wgsl", &bufs, &pa, x.len())?;
+        }
         Ok(dx)
     }
 
@@ -338,19 +371,7 @@ impl Recorder {
                 x.shape()
             )));
         }
-        let stats = self.norm_stats(b, x, 1, m, bn.eps)?;
-        let pr = p16(&[u(bn.c), u(m), bn.momentum.to_bits()]);
-        self.dispatch_1d(
-            b,
-            "nn/grad/norm_bn_running.wgsl",
-            &[
-                (&stats.buf).into(),
-                (&bn.running_mean).into(),
-                (&bn.running_var).into(),
-            ],
-            &pr,
-            bn.c,
-        )?;
+        let stats = self.norm_stats(b, x, 1, m, bn.eps, Some(bn))?;
         let out = self.norm_apply(b, x, &stats, &bn.gamma, &bn.beta, act)?;
         Ok((out, stats))
     }
@@ -413,7 +434,7 @@ impl Recorder {
                 x.shape()
             )));
         }
-        let stats = self.norm_stats(b, x, x.n, x.h * x.w, norm.eps)?;
+        let stats = self.norm_stats(b, x, x.n, x.h * x.w, norm.eps, None)?;
         let out = self.norm_apply(b, x, &stats, &norm.gamma, &norm.beta, act)?;
         Ok((out, stats))
     }
