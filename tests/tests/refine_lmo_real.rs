@@ -8,8 +8,8 @@
 //!
 //! Two tests. `refinement_of_three_real_pairs` (CI) refines the first 3 of the 25 sets as drawn
 //! (6 images, ~45 targets, where one instance turning moves the AR by up to about 0.02): it
-//! holds the structure exactly and the AR within [`SUBSET_AR_SLACK`]; measured 0.3585 -> 0.3691
-//! (the first 6 sets: 0.3478 -> 0.3582). `refinement_of_all_fifty_real_images` holds the contract
+//! holds the structure exactly and the AR within [`SUBSET_AR_SLACK`]; measured 0.3745 -> 0.3851
+//! with the cat's stage 6 (before it 0.3585 -> 0.3691; the first 6 sets: 0.3478 -> 0.3582). `refinement_of_all_fifty_real_images` holds the contract
 //! without slack on the whole set, the sample `dpod refine` users see; it takes about 22 minutes
 //! on 2 cores (the soft rasterizer's 80 iterations per object and set, ~50 s a set), most of
 //! CI's 30 minutes on its own, so it is `#[ignore]`d: run it with
@@ -30,7 +30,10 @@
 //! 0.4825 -> 0.4860; the refinement took 1486 s of the test's 1555 s beside other work), so the
 //! strict contract is held on the whole set. The refiner still follows the other view in a few
 //! sets; its accept rules keep most per-view poses (32 of the 380 moved, 20 of them the can's,
-//! whose ground truth gives the cameras).
+//! whose ground truth gives the cameras). With the cat's stage 6 (2026-12-25): 0.3263 -> 0.3325
+//! (AR_MSSD 0.1690 -> 0.1775, AR_MSPD 0.4836 -> 0.4874; the can 0.275 -> 0.313 again, the cat
+//! 0.397 -> 0.402, the holepuncher 0.209 -> 0.211); the test took 478 s that day, beside a CI
+//! run (the machine's speed varies by up to 3x between days).
 use std::collections::BTreeSet;
 use std::path::PathBuf;
 
