@@ -93,6 +93,22 @@ pub(crate) fn u(v: usize) -> u32 {
     v as u32
 }
 
+/// A kernel and its channel-quad twin (`*_v4.wgsl`, the same arithmetic per element, four
+/// elements per invocation): `(v4, n / 4)` where `quads` holds, else `(scalar, n)`, the shader
+/// to dispatch and its invocation count.
+pub(crate) fn quad_twin(
+    quads: bool,
+    scalar: &'static str,
+    v4: &'static str,
+    n: usize,
+) -> (&'static str, usize) {
+    if quads {
+        (v4, n / 4)
+    } else {
+        (scalar, n)
+    }
+}
+
 /// Per-pixel bin prediction: `index` `[n, h, w]` (argmax), `prob` `[n, h, w, k]`: for
 /// [`Recorder::bin_head`] k = 3 (probabilities of bins argmax - 1, argmax, argmax + 1, 0 where
 /// absent), for [`Recorder::argmax`] k = 1 (probability of the argmax).
@@ -755,12 +771,13 @@ impl Recorder {
             return Err(shape_err("upsample of an empty tensor"));
         }
         let out = self.tensor([x.n, oh, ow, x.c])?;
-        // Four channels per invocation where they divide (the same arithmetic per channel).
-        let (shader, n) = if x.c.is_multiple_of(4) {
-            ("nn/upsample_v4.wgsl", out.len() / 4)
-        } else {
-            ("nn/upsample.wgsl", out.len())
-        };
+        // Four channels per invocation where they divide.
+        let (shader, n) = quad_twin(
+            x.c.is_multiple_of(4),
+            "nn/upsample.wgsl",
+            "nn/upsample_v4.wgsl",
+            out.len(),
+        );
         let p = p16(&[u(x.n), u(x.h), u(x.w), u(x.c), u(oh), u(ow), u(n)]);
         self.dispatch_1d(b, shader, &[x.into(), (&out).into()], &p, n)?;
         Ok(out)

@@ -2,7 +2,7 @@
 // centred sums of squares of norm_stats_partial.wgsl (norm_stats_combine.inc.wgsl) into the
 // biased variance over the P pixels, and writes stats[2 s] = mean, stats[2 s + 1] =
 // 1 / sqrt(var + eps) and stats[2 G C + s] = var, s = g * C + c. One (g, c) per invocation
-// (grid_1d). P16: a = (g, p, c, s), b = (k, eps bits, 0, 0).
+// (grid_1d). P16: a = (g, p, c, s), b = (k, eps bits, ignored, 0).
 #include "nn/common.wgsl"
 #include "nn/grad/norm_stats_combine.inc.wgsl"
 @group(0) @binding(0) var<storage, read> part: array<f32>;

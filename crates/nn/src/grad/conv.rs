@@ -10,7 +10,7 @@
 use dpod_gpu::{Batch, GpuBuffer, GpuContext};
 
 use crate::error::shape_err;
-use crate::recorder::{p16, u, ConvParams};
+use crate::recorder::{p16, quad_twin, u, ConvParams};
 use crate::{Conv2d, ConvKind, ConvSpec, Recorder, Result, Tensor};
 
 /// Most bytes of one chunked partial-sum scratch buffer (lavapipe binds at most 128 MiB).
@@ -670,11 +670,12 @@ impl Recorder {
     ) -> Result<()> {
         let len = grad.len();
         // Four elements per invocation where they divide (the same sums).
-        let (shader, n) = if len.is_multiple_of(4) {
-            ("nn/grad/conv_grad_reduce_v4.wgsl", len / 4)
-        } else {
-            ("nn/grad/conv_grad_reduce.wgsl", len)
-        };
+        let (shader, n) = quad_twin(
+            len.is_multiple_of(4),
+            "nn/grad/conv_grad_reduce.wgsl",
+            "nn/grad/conv_grad_reduce_v4.wgsl",
+            len,
+        );
         let p = p16(&[u(n), u(nchunk)]);
         self.dispatch_1d(b, shader, &[partial.into(), grad.into()], &p, n)
     }

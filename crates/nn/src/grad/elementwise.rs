@@ -6,7 +6,7 @@
 use dpod_gpu::Batch;
 
 use crate::error::shape_err;
-use crate::recorder::{max_pool_output, p16, u};
+use crate::recorder::{max_pool_output, p16, quad_twin, u};
 use crate::{Activation, Recorder, Result, Tensor};
 
 impl Recorder {
@@ -28,11 +28,12 @@ impl Recorder {
         }
         let dx = self.tensor(y.shape())?;
         let bufs = [y.into(), dy.into(), (&dx).into()];
-        let (shader, n) = if y.len().is_multiple_of(4) {
-            ("nn/grad/elem_act_backward_v4.wgsl", y.len() / 4)
-        } else {
-            ("nn/grad/elem_act_backward.wgsl", y.len())
-        };
+        let (shader, n) = quad_twin(
+            y.len().is_multiple_of(4),
+            "nn/grad/elem_act_backward.wgsl",
+            "nn/grad/elem_act_backward_v4.wgsl",
+            y.len(),
+        );
         self.dispatch_1d(b, shader, &bufs, &p16(&[u(n), act.code()]), n)?;
         Ok(dx)
     }
@@ -128,11 +129,12 @@ impl Recorder {
         let dx = self.tensor([dy.n, h, w, dy.c])?;
         // Four channels per invocation where they divide: the index and weight arithmetic,
         // most of the kernel's work, is shared by the quad.
-        let (shader, n) = if dy.c.is_multiple_of(4) {
-            ("nn/grad/elem_upsample_backward_v4.wgsl", dx.len() / 4)
-        } else {
-            ("nn/grad/elem_upsample_backward.wgsl", dx.len())
-        };
+        let (shader, n) = quad_twin(
+            dy.c.is_multiple_of(4),
+            "nn/grad/elem_upsample_backward.wgsl",
+            "nn/grad/elem_upsample_backward_v4.wgsl",
+            dx.len(),
+        );
         let p = p16(&[u(dy.n), u(h), u(w), u(dy.c), u(dy.h), u(dy.w), u(n)]);
         self.dispatch_1d(b, shader, &[dy.into(), (&dx).into()], &p, n)?;
         Ok(dx)
@@ -152,11 +154,12 @@ impl Recorder {
                 "add_assign of a tensor into itself (the buffers alias)",
             ));
         }
-        let (shader, n) = if x.len().is_multiple_of(4) {
-            ("nn/grad/elem_add_assign_v4.wgsl", x.len() / 4)
-        } else {
-            ("nn/grad/elem_add_assign.wgsl", x.len())
-        };
+        let (shader, n) = quad_twin(
+            x.len().is_multiple_of(4),
+            "nn/grad/elem_add_assign.wgsl",
+            "nn/grad/elem_add_assign_v4.wgsl",
+            x.len(),
+        );
         self.dispatch_1d(b, shader, &[acc.into(), x.into()], &p16(&[u(n)]), n)
     }
 }

@@ -11,7 +11,7 @@
 use dpod_gpu::{Batch, GpuBuffer, GpuContext};
 
 use crate::error::shape_err;
-use crate::recorder::{p16, u};
+use crate::recorder::{p16, quad_twin, u};
 use crate::{Activation, InstanceNorm, Recorder, Result, Tensor};
 
 /// Pixels per first-stage invocation of the norm reductions.
@@ -163,42 +163,28 @@ impl Recorder {
             &pp,
             parts,
         )?;
-        match running {
-            None => {
-                let pf = p16(&[v[0], v[1], v[2], v[3], u(k), eps.to_bits()]);
-                self.dispatch_1d(
-                    b,
-                    "nn/grad/norm_stats_final.wgsl",
-                    &[(&part).into(), (&buf).into()],
-                    &pf,
-                    groups * c,
-                )?;
-            }
+        // The batch norm's kernel also reads the momentum (b.z) and updates its running
+        // statistics; the plain one ignores b.z.
+        let momentum = running.map_or(0.0, |bn| bn.momentum);
+        let pf = p16(&[
+            v[0],
+            v[1],
+            v[2],
+            v[3],
+            u(k),
+            eps.to_bits(),
+            momentum.to_bits(),
+        ]);
+        let mut bufs = vec![(&part).into(), (&buf).into()];
+        let shader = match running {
+            None => "nn/grad/norm_stats_final.wgsl",
             Some(bn) => {
                 debug_assert_eq!(groups, 1, "batch norm statistics have one group");
-                let pf = p16(&[
-                    v[0],
-                    v[1],
-                    v[2],
-                    v[3],
-                    u(k),
-                    eps.to_bits(),
-                    bn.momentum.to_bits(),
-                ]);
-                self.dispatch_1d(
-                    b,
-                    "nn/grad/norm_stats_final_bn.wgsl",
-                    &[
-                        (&part).into(),
-                        (&buf).into(),
-                        (&bn.running_mean).into(),
-                        (&bn.running_var).into(),
-                    ],
-                    &pf,
-                    c,
-                )?;
+                bufs.extend([(&bn.running_mean).into(), (&bn.running_var).into()]);
+                "nn/grad/norm_stats_final_bn.wgsl"
             }
-        }
+        };
+        self.dispatch_1d(b, shader, &bufs, &pf, groups * c)?;
         Ok(NormStats {
             buf,
             groups,
@@ -323,15 +309,14 @@ impl Recorder {
             gamma.into(),
             (&dx).into(),
         ];
-        if c.is_multiple_of(4) {
-            // Four channels per invocation, the same arithmetic.
-            let quads = x.len() / 4;
-            let pa = p16(&[v[0], v[1], v[2], u(quads)]);
-            self.dispatch_1d(b, "nn/grad/norm_grad_apply_v4.wgsl", &bufs, &pa, quads)?;
-        } else {
-            let pa = p16(&[v[0], v[1], v[2], u(x.len())]);
-            self.dispatch_1d(b, "nn/grad/norm_grad_apply.wgsl", &bufs, &pa, x.len())?;
-        }
+        // Four channels per invocation where they divide, the same arithmetic.
+        let (shader, n) = quad_twin(
+            c.is_multiple_of(4),
+            "nn/grad/norm_grad_apply.wgsl",
+            "nn/grad/norm_grad_apply_v4.wgsl",
+            x.len(),
+        );
+        self.dispatch_1d(b, shader, &bufs, &p16(&[v[0], v[1], v[2], u(n)]), n)?;
         Ok(dx)
     }
 
