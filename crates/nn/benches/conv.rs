@@ -66,6 +66,26 @@ fn main() {
             groups: 1,
         });
         shapes.push(Shape {
+            name: "1x1 16->32 @64x64",
+            n,
+            hw: 64,
+            cin: 16,
+            cout: 32,
+            k: 1,
+            stride: 1,
+            groups: 1,
+        });
+        shapes.push(Shape {
+            name: "3x3 32->16 @64x64",
+            n,
+            hw: 64,
+            cin: 32,
+            cout: 16,
+            k: 3,
+            stride: 1,
+            groups: 1,
+        });
+        shapes.push(Shape {
             name: "dw3x3 144 @32x32",
             n,
             hw: 32,

@@ -25,6 +25,19 @@ impl ConvParams {
         }
         p
     }
+
+    /// Whether every store of the output (and every residual read) is a whole channel quad:
+    /// Cout and the output's channel stride and offset multiples of 4, and the residual's
+    /// where there is one. Then the `_v4` twins of the texture GEMM kernels can store
+    /// vec4s (`conv_common_v4.wgsl`).
+    pub(crate) fn quad_stores(&self) -> bool {
+        let v = &self.v;
+        let res: &[usize] = if v[26] != 0 { &[24, 25] } else { &[] };
+        [6, 22, 23]
+            .iter()
+            .chain(res)
+            .all(|&i| v[i].is_multiple_of(4))
+    }
 }
 
 /// Index of `m` (output pixels) in [`ConvParams`].
@@ -236,20 +249,20 @@ impl Recorder {
         let m = params.v[CP_M] as u64;
         // Few output pixels: workgroups of 8 invocations, not 64, and for the fewest one
         // pixel per invocation, not 8 (see the shader).
-        let (shader, entry, per_group) = if m < TINY_GEMM_PIXELS {
-            (
-                "nn/conv_gemm_tex1.wgsl",
-                "main_small",
-                8 * TEX1_PIXELS as u32,
-            )
+        let tex1 = ("nn/conv_gemm_tex1.wgsl", "nn/conv_gemm_tex1_v4.wgsl");
+        let tex = ("nn/conv_gemm_tex.wgsl", "nn/conv_gemm_tex_v4.wgsl");
+        let ((scalar, v4), entry, per_group) = if m < TINY_GEMM_PIXELS {
+            (tex1, "main_small", 8 * TEX1_PIXELS as u32)
         } else if m < SMALL_GEMM_PIXELS {
-            ("nn/conv_gemm_tex.wgsl", "main_small", 8 * TEX_PIXELS as u32)
+            (tex, "main_small", 8 * TEX_PIXELS as u32)
         } else {
-            ("nn/conv_gemm_tex.wgsl", "main", 64 * TEX_PIXELS as u32)
+            (tex, "main", 64 * TEX_PIXELS as u32)
         };
         let pix = self.ctx.grid_1d(m, per_group);
         let z = u(cout_pad / (4 * TEX_QUADS));
         let grid = [pix[0], pix[1], z];
+        // Every store a whole channel quad: the twin with vec4 stores.
+        let (shader, _) = quad_twin(params.quad_stores(), scalar, v4, 0);
         self.dispatch_conv_texture(b, shader, entry, x, wtex, bias, residual, out, params, grid)
     }
 
@@ -1000,6 +1013,8 @@ mod tests {
         for (name, pixels) in [
             ("nn/conv_gemm_tex.wgsl", TEX_PIXELS),
             ("nn/conv_gemm_tex1.wgsl", TEX1_PIXELS),
+            ("nn/conv_gemm_tex_v4.wgsl", TEX_PIXELS),
+            ("nn/conv_gemm_tex1_v4.wgsl", TEX1_PIXELS),
         ] {
             let tile = format!("(P = {pixels}, Q = {TEX_QUADS})");
             let src = dpod_gpu::shaders::source(name).expect("embedded");

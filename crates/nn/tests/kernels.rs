@@ -457,11 +457,21 @@ fn direct_conv_matches_cpu() {
     }
 }
 
+/// A convolution writing a channel slice of a wider tensor leaves the other channels as they
+/// were (NaN-poisoned here), on both texture GEMM twins: Cout 6 into 13 channels at 4 (scalar
+/// stores) and Cout 8 into 20 at 12 (`conv_gemm_tex_v4.wgsl`, vec4 stores), 70 and 130
+/// output pixels.
 #[test]
 fn conv_writes_a_channel_slice_and_keeps_the_rest() {
+    for (h, w, cout, ctot, off) in [(5, 7, 6, 13, 4), (5, 13, 8, 20, 12)] {
+        check_conv_into_slice(h, w, cout, ctot, off);
+    }
+}
+
+fn check_conv_into_slice(h: usize, w: usize, cout: usize, ctot: usize, off: usize) {
     let ctx = ctx();
     let mut r = rng();
-    let (n, h, w, cin, cout, ctot, off) = (2, 5, 7, 8, 6, 13, 4);
+    let (n, cin) = (2, 8);
     let wt = rand_vec(&mut r, cout * cin * 9);
     let bias = rand_vec(&mut r, cout);
     let x = rand_vec(&mut r, n * h * w * cin);
@@ -492,7 +502,7 @@ fn conv_writes_a_channel_slice_and_keeps_the_rest() {
                 let e = want[p * cout + c - off];
                 assert!(
                     (v - e).abs() <= 2e-4 * (1.0 + e.abs()),
-                    "pixel {p} channel {c}: {v} vs {e}"
+                    "Cout {cout} at {off} of {ctot}: pixel {p} channel {c}: {v} vs {e}"
                 );
             } else {
                 assert!(
