@@ -1,14 +1,18 @@
 //! `dpod train --task detect` end to end on lavapipe with a tiny detector on the bundled demo
 //! object: the loss falls, and on a fixed synthetic validation set the detector finds the
 //! object (recall at IoU 0.5 above a stated floor); a run killed after a checkpoint and
-//! resumed ends with the same weights, bit for bit, as an unbroken run; a run on the
+//! resumed ends with the same weights, bit for bit, as an unbroken run, and with the same
+//! mean of its tail's weights (`average`), which is their mean; a run on the
 //! ImageNet-pretrained MobileNetV2 backbone starts from those weights and keeps its frozen
 //! blocks as they were.
 use std::path::{Path, PathBuf};
 
 use dpod_detect::Backbone;
 use dpod_tests::{data_dir, gpu};
-use dpod_train::{train_detector, DetectNetwork, DetectTrainConfig, SceneConfig, TrainOptions};
+use dpod_train::{
+    train_detector, DetectNetwork, DetectTrainConfig, DetectorCheckpoint, SceneConfig,
+    TrainOptions, WeightAverage,
+};
 
 /// Recall at IoU 0.5 the tiny run must reach on its synthetic validation set.
 const RECALL_FLOOR: f64 = 0.5;
@@ -49,6 +53,7 @@ fn tiny(steps: u64) -> DetectTrainConfig {
         init_weights: None,
         pretrained_encoder: None,
         frozen: vec![],
+        average: None,
     }
 }
 
@@ -144,6 +149,76 @@ fn killed_and_resumed_detector_run_ends_bit_identical() {
     assert!(e.to_string().contains("different config"), "{e}");
     let _ = std::fs::remove_dir_all(&whole);
     let _ = std::fs::remove_dir_all(&broken);
+}
+
+#[test]
+fn the_detector_average_is_the_mean_of_the_tail_and_survives_a_resume() {
+    let mut cfg = tiny(6);
+    cfg.checkpoint_every = 2;
+    cfg.validation_every = 6;
+    cfg.validation_samples = 4;
+    cfg.anchor_images = 16;
+    // The weights after steps 2, 4 and 6.
+    cfg.average = Some(WeightAverage { from: 2, every: 2 });
+    let ckpt = |d: &Path| DetectorCheckpoint::load(&d.join("checkpoint.safetensors")).unwrap();
+
+    // Killed after step 3 (checkpoint of step 2, one averaged weight), then after step 5
+    // (checkpoint of step 4, two), then resumed to the end.
+    let broken = out_dir("avg-broken");
+    train_detector(gpu(), &cfg, &opts(&broken, false, Some(3))).unwrap();
+    let at2 = ckpt(&broken);
+    assert_eq!(
+        (at2.step, at2.average.as_ref().map(|a| a.count)),
+        (2, Some(1))
+    );
+    train_detector(gpu(), &cfg, &opts(&broken, true, Some(5))).unwrap();
+    let at4 = ckpt(&broken);
+    assert_eq!(
+        (at4.step, at4.average.as_ref().map(|a| a.count)),
+        (4, Some(2))
+    );
+    let s = train_detector(gpu(), &cfg, &opts(&broken, true, None)).unwrap();
+    let (path, count, v) = s.average.expect("the run's average");
+    assert_eq!(count, 3);
+    assert!(v.objects > 0, "the average is validated: {v:?}");
+    assert!(broken.join("validation_average.json").exists());
+
+    // The mean of the three weights, in f64, against the file.
+    let at6 = dpod_detect::DetectorWeights::load(&broken.join("detector.safetensors")).unwrap();
+    let mean = dpod_detect::DetectorWeights::load(&path).unwrap();
+    let (mut worst, mut moved) = (0f64, 0usize);
+    for (name, (_, m)) in &mean.tensors {
+        let parts = [&at2.weights, &at4.weights, &at6].map(|w| &w.tensors[name].1);
+        for (i, &mv) in m.iter().enumerate() {
+            let want = parts.iter().map(|p| p[i] as f64).sum::<f64>() / 3.0;
+            worst = worst.max((mv as f64 - want).abs() / want.abs().max(1e-3));
+            moved += usize::from(parts[0][i] != parts[2][i]);
+        }
+    }
+    assert!(
+        worst < 1e-5,
+        "the average is off the mean by {worst:e} (relative)"
+    );
+    assert!(
+        moved > 1000,
+        "only {moved} weights moved: the test would not tell"
+    );
+
+    // An unbroken run: the same average, bit for bit; a fresh run in the folder of an
+    // averaged one leaves no stale average behind.
+    let whole = out_dir("avg-whole");
+    train_detector(gpu(), &cfg, &opts(&whole, false, None)).unwrap();
+    let a = std::fs::read(whole.join("detector_average.safetensors")).unwrap();
+    let b = std::fs::read(&path).unwrap();
+    assert!(
+        a == b,
+        "the resumed run's average differs from the unbroken run's"
+    );
+    cfg.average = None;
+    train_detector(gpu(), &cfg, &opts(&whole, false, Some(1))).unwrap();
+    assert!(!whole.join("detector_average.safetensors").exists());
+    let _ = std::fs::remove_dir_all(&broken);
+    let _ = std::fs::remove_dir_all(&whole);
 }
 
 #[test]

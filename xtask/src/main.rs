@@ -24,8 +24,8 @@
 //!   prefixes) and the validation metrics into its `assets/lmo/cenet/obj_*` folder; then the
 //!   LM-O detector (`assets/lmo/detector/train.json` in `target/train-lmo-detector/`, then
 //!   each `stageK.json` there is, K = 2, 3, …, in `target/train-lmo-detector-sK/`; the last
-//!   stage's weights and validation metrics, every stage's log and curves into
-//!   `assets/lmo/detector/`). Extra arguments go to every `dpod train` run.
+//!   stage's weights (the mean of its tail's where its config has `average`) and validation
+//!   metrics, every stage's log and curves into `assets/lmo/detector/`). Extra arguments go to every `dpod train` run.
 use std::path::{Path, PathBuf};
 use std::process::{Command, ExitCode};
 
@@ -203,8 +203,8 @@ fn train_demo(extra: &[String]) -> Result<(), String> {
 /// Trains the detector of `dest/train.json` into `out` (`dpod train --task detect`, run by
 /// `dpod`, with `extra` arguments), then each `dest/stageK.json` (K = 2, 3, …, while they
 /// exist; each names the stage before's `detector.safetensors` as its `init_weights`) into
-/// `out-sK`, and copies the last stage's weights and validation metrics and every stage's log
-/// and curves (`stageK_` prefixes) into `dest`.
+/// `out-sK`, and copies the last stage's weights (the mean of its tail's where it averages)
+/// and validation metrics and every stage's log and curves (`stageK_` prefixes) into `dest`.
 fn train_detector_into(
     dpod: fn(&[&str]) -> Command,
     dest: &str,
@@ -237,10 +237,21 @@ fn train_detector_into(
             )?;
         }
     }
-    let last = &stages.last().expect("stage 1 at least").1;
-    for f in ["detector.safetensors", "validation.json"] {
-        copy(Path::new(last).join(f), Path::new(dest).join(f))?;
-    }
+    let last = Path::new(&stages.last().expect("stage 1 at least").1);
+    // A last stage that averages its tail's weights (`average`) ships the mean.
+    let (model, validation) = if last.join("detector_average.safetensors").exists() {
+        ("detector_average.safetensors", "validation_average.json")
+    } else {
+        ("detector.safetensors", "validation.json")
+    };
+    copy(
+        last.join(model),
+        Path::new(dest).join("detector.safetensors"),
+    )?;
+    copy(
+        last.join(validation),
+        Path::new(dest).join("validation.json"),
+    )?;
     Ok(())
 }
 

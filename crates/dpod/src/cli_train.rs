@@ -179,6 +179,15 @@ fn run_detect(args: &TrainArgs) -> Result<()> {
             v.recall, v.mean_iou, v.precision
         );
     }
+    if let Some((path, count, v)) = &s.average {
+        println!(
+            "the mean of {count} weights ({}): recall@0.5 {:.3}, mean IoU {:.3}, precision {:.3}",
+            path.display(),
+            v.recall,
+            v.mean_iou,
+            v.precision
+        );
+    }
     println!("detector: {}", s.model.display());
     Ok(())
 }

@@ -326,6 +326,23 @@ impl WeightAverage {
     pub fn takes(&self, step: u64) -> bool {
         step >= self.from && (step - self.from).is_multiple_of(self.every)
     }
+
+    /// Refuses a grid that averages nothing in a run of `steps` steps.
+    pub(crate) fn check(&self, steps: u64) -> Result<(), String> {
+        if self.from == 0 || self.every == 0 {
+            return Err(format!(
+                "average.from ({}) and average.every ({}) must be at least 1",
+                self.from, self.every
+            ));
+        }
+        if self.from > steps {
+            return Err(format!(
+                "average.from {} is after the last step ({steps}): nothing would be averaged",
+                self.from
+            ));
+        }
+        Ok(())
+    }
 }
 
 impl TrainConfig {
@@ -394,18 +411,7 @@ impl TrainConfig {
             return Err("validation_samples must be at least 1, not 0".into());
         }
         if let Some(a) = &self.average {
-            if a.from == 0 || a.every == 0 {
-                return Err(format!(
-                    "average.from ({}) and average.every ({}) must be at least 1",
-                    a.from, a.every
-                ));
-            }
-            if a.from > self.steps {
-                return Err(format!(
-                    "average.from {} is after the last step ({}): nothing would be averaged",
-                    a.from, self.steps
-                ));
-            }
+            a.check(self.steps)?;
         }
         let s = &self.sampler;
         s.camera.validate("sampler.camera")?;
@@ -651,9 +657,19 @@ mod tests {
             serde_json::from_str::<TrainConfig>(&serde_json::to_string(&back).unwrap()).unwrap(),
             back
         );
-        // `specular` (added later) is absent at 0: such a run's config, as its checkpoint
-        // holds it, compares equal on `--resume`.
-        assert!(!serde_json::to_string(&back).unwrap().contains("specular"));
+        // `specular` and `camera_blur` (added later) are absent at 0: such a run's config, as
+        // its checkpoint holds it, compares equal on `--resume`.
+        let again = serde_json::to_string(&back).unwrap();
+        assert!(!again.contains("specular") && !again.contains("camera_blur"));
+        let blurred = json.replace(
+            r#""sampler":{"#,
+            r#""sampler":{"photometric":{"camera_blur":2.0},"#,
+        );
+        let b: TrainConfig = serde_json::from_str(&blurred).unwrap();
+        assert_eq!(b.sampler.photometric.camera_blur, 2.0);
+        assert!(serde_json::to_string(&b)
+            .unwrap()
+            .contains(r#""camera_blur":2.0"#));
         let typo = json.replace(
             r#""sampler":{"#,
             r#""sampler":{"photometric":{"whitebalance":0.1},"#,

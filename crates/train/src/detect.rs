@@ -6,7 +6,9 @@
 //! weights. Anchors are fitted once to the boxes of a fixed synthetic sample.
 //!
 //! Output folder: `config.json`, `checkpoint.safetensors`, `log.csv`, `curves.png`,
-//! `validation.json` and `detector.safetensors` (the final weights).
+//! `validation.json` and `detector.safetensors` (the final weights); with `average` in the
+//! config also `detector_average.safetensors` (the mean of the tail's weights, as a CENet
+//! run's `model_average.safetensors`) and its `validation_average.json`.
 use std::collections::{BTreeMap, HashMap};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -25,7 +27,10 @@ use dpod_render::Intrinsics;
 use dpod_synth::{Backgrounds, Photometric, SceneSample, SceneSampler, SceneSamplerConfig};
 use serde::{Deserialize, Serialize};
 
-use crate::{load_synth_models, CameraConfig, RotationConfig, TrainError, TrainOptions};
+use crate::average::add_to_mean;
+use crate::{
+    load_synth_models, CameraConfig, RotationConfig, TrainError, TrainOptions, WeightAverage,
+};
 
 const VALIDATION_SEED: u64 = 0x0de7_ec70_7a11_da7e;
 const ANCHOR_SEED: u64 = 0x00a1_c402_5eed;
@@ -33,6 +38,8 @@ const STEP_KEY: &str = "dpod_train_step";
 const TRAIN_CONFIG_KEY: &str = "dpod_train_config";
 const M_PREFIX: &str = "adam.m/";
 const V_PREFIX: &str = "adam.v/";
+const AVERAGE_PREFIX: &str = "average/";
+const AVERAGE_COUNT_KEY: &str = "dpod_average_count";
 /// Validation images per forward pass.
 const VAL_BATCH: usize = 8;
 
@@ -415,6 +422,11 @@ pub struct DetectTrainConfig {
     /// updating their running statistics.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub frozen: Vec<String>,
+    /// The mean of the weights along the run's tail (as a CENet run's `average`), written as
+    /// `detector_average.safetensors` beside the last weights (absent: none; absent from the
+    /// serialised config too, so older checkpoints still resume).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub average: Option<WeightAverage>,
 }
 
 /// `p` relative to `dir` unless absolute.
@@ -467,6 +479,9 @@ impl DetectTrainConfig {
         }
         if self.validation_samples == 0 {
             return Err("validation_samples must be at least 1, not 0".into());
+        }
+        if let Some(a) = &self.average {
+            a.check(self.steps)?;
         }
         if self.anchor_images == 0 {
             return Err("anchor_images must be positive".into());
@@ -586,6 +601,9 @@ pub struct DetectSummary {
     pub last_mean_loss: f64,
     pub validation: Option<DetectionMetrics>,
     pub model: PathBuf,
+    /// With `average` in the config, at the end of the run: the averaged weights
+    /// (`detector_average.safetensors`), how many it holds, and their validation.
+    pub average: Option<(PathBuf, u64, DetectionMetrics)>,
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -773,10 +791,108 @@ fn detect_err(e: dpod_detect::DetectError) -> TrainError {
     TrainError::Config(format!("detector: {e}"))
 }
 
+/// The running mean of a detector run's weights ([`DetectTrainConfig::average`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct DetectorMean {
+    pub count: u64,
+    pub mean: DetectorWeights,
+}
+
+impl DetectorMean {
+    fn add(&mut self, w: &DetectorWeights) -> Result<(), TrainError> {
+        if w.config != self.mean.config {
+            return Err(TrainError::Config(
+                "weight averaging: the weights added are of another detector".into(),
+            ));
+        }
+        self.count += 1;
+        add_to_mean(&mut self.mean.tensors, &w.tensors, self.count)
+    }
+}
+
+/// What a detector run's `checkpoint.safetensors` holds.
+#[derive(Clone, Debug)]
+pub struct DetectorCheckpoint {
+    pub weights: DetectorWeights,
+    /// The steps done.
+    pub step: u64,
+    /// The run's config, as JSON.
+    pub train_config: String,
+    /// Adam's moments per parameter: (name, m, v).
+    pub adam: Vec<(String, Vec<f32>, Vec<f32>)>,
+    /// The running mean of the weights so far, where the config averages them and its first
+    /// step has passed.
+    pub average: Option<DetectorMean>,
+}
+
+impl DetectorCheckpoint {
+    /// Reads a checkpoint written by [`train_detector`], with a clear error naming the file
+    /// for anything missing or malformed.
+    pub fn load(path: &Path) -> Result<Self, TrainError> {
+        let (weights, (mut extra, meta)) =
+            DetectorWeights::load_with(path, &[M_PREFIX, V_PREFIX, AVERAGE_PREFIX])
+                .map_err(detect_err)?;
+        let train_config = meta.get(TRAIN_CONFIG_KEY).cloned().ok_or_else(|| {
+            TrainError::io(path, format!("no {TRAIN_CONFIG_KEY:?} in the metadata"))
+        })?;
+        let step: u64 = meta
+            .get(STEP_KEY)
+            .and_then(|s| s.parse().ok())
+            .ok_or_else(|| TrainError::io(path, "no step in the metadata"))?;
+        let average = match meta.get(AVERAGE_COUNT_KEY) {
+            None => None,
+            Some(c) => {
+                let count: u64 = c.parse().ok().filter(|&c| c > 0).ok_or_else(|| {
+                    TrainError::io(path, format!("{AVERAGE_COUNT_KEY} {c:?} is not a count"))
+                })?;
+                let mut mean = weights.clone();
+                for (name, (shape, data)) in mean.tensors.iter_mut() {
+                    let (s, d) = extra
+                        .remove(&format!("{AVERAGE_PREFIX}{name}"))
+                        .ok_or_else(|| {
+                            TrainError::io(path, format!("no averaged tensor {name:?}"))
+                        })?;
+                    if &s != shape {
+                        return Err(TrainError::io(
+                            path,
+                            format!("averaged tensor {name:?} has shape {s:?}, not {shape:?}"),
+                        ));
+                    }
+                    *data = d;
+                }
+                Some(DetectorMean { count, mean })
+            }
+        };
+        if let Some(k) = extra.keys().find(|k| k.starts_with(AVERAGE_PREFIX)) {
+            return Err(TrainError::io(
+                path,
+                format!("tensor {k:?} is not an averaged tensor of this network"),
+            ));
+        }
+        let mut adam = Vec::new();
+        for (k, (_, m)) in &extra {
+            if let Some(n) = k.strip_prefix(M_PREFIX) {
+                let v = extra
+                    .get(&format!("{V_PREFIX}{n}"))
+                    .ok_or_else(|| TrainError::io(path, format!("no second moment of {n}")))?;
+                adam.push((n.to_string(), m.clone(), v.1.clone()));
+            }
+        }
+        Ok(Self {
+            weights,
+            step,
+            train_config,
+            adam,
+            average,
+        })
+    }
+}
+
 fn save_checkpoint(
     net: &TrainableDetector,
     step: u64,
     cfg_json: &str,
+    average: Option<&DetectorMean>,
     path: &Path,
 ) -> Result<(), TrainError> {
     let w = net.export().map_err(detect_err)?;
@@ -785,10 +901,16 @@ fn save_checkpoint(
         extra.insert(format!("{M_PREFIX}{n}"), (vec![m.len()], m));
         extra.insert(format!("{V_PREFIX}{n}"), (vec![v.len()], v));
     }
-    let meta = HashMap::from([
+    let mut meta = HashMap::from([
         (STEP_KEY.to_string(), step.to_string()),
         (TRAIN_CONFIG_KEY.to_string(), cfg_json.to_string()),
     ]);
+    if let Some(a) = average {
+        for (n, t) in &a.mean.tensors {
+            extra.insert(format!("{AVERAGE_PREFIX}{n}"), t.clone());
+        }
+        meta.insert(AVERAGE_COUNT_KEY.to_string(), a.count.to_string());
+    }
     w.save_with(path, &extra, &meta).map_err(detect_err)
 }
 
@@ -858,6 +980,38 @@ pub fn scene_sampler(
     )?)
 }
 
+/// A detector for a run from scratch: anchors fitted to the boxes of a fixed sample of
+/// scenes, weights from the seed (and the pretrained backbone where the config names one).
+fn fresh_detector(
+    cfg: &DetectTrainConfig,
+    sampler: &mut SceneSampler,
+) -> Result<DetectorWeights, TrainError> {
+    // Anchors from the boxes of a fixed sample of scenes.
+    let mut wh = Vec::new();
+    let mut i = 0;
+    while i < cfg.anchor_images {
+        let n = (cfg.anchor_images - i).min(16);
+        for s in sampler.sample(cfg.seed ^ ANCHOR_SEED, i as u64, n)? {
+            wh.extend(s.boxes.iter().map(|(_, b)| [b[2] - b[0], b[3] - b[1]]));
+        }
+        i += n;
+    }
+    let anchors = fit_anchors(&wh, 2 * ANCHORS_PER_SCALE, cfg.seed).map_err(detect_err)?;
+    let dc = DetectorConfig {
+        input_width: cfg.network.input_width,
+        input_height: cfg.network.input_height,
+        backbone: cfg.network.backbone,
+        widths: cfg.network.widths,
+        objects: cfg.objects.clone(),
+        anchors,
+    };
+    let mut w = DetectorWeights::init(&dc, cfg.seed).map_err(detect_err)?;
+    if let Some(p) = &cfg.pretrained_encoder {
+        w.load_backbone(p).map_err(detect_err)?;
+    }
+    Ok(w)
+}
+
 /// Runs (or resumes) the detector training described by `cfg`.
 pub fn train_detector(
     ctx: Arc<GpuContext>,
@@ -872,67 +1026,38 @@ pub fn train_detector(
     let mut sampler = scene_sampler(ctx.clone(), cfg)?;
     let val_set = sampler.sample(cfg.seed ^ VALIDATION_SEED, 0, cfg.validation_samples)?;
 
-    let (weights, start, adam, mut rows) = if opts.resume {
-        let (w, (extra, meta)) =
-            DetectorWeights::load_with(&ckpt_path, &[M_PREFIX, V_PREFIX]).map_err(detect_err)?;
-        let same = meta
-            .get(TRAIN_CONFIG_KEY)
-            .is_some_and(|c| crate::checkpoint::same_config_but_steps(c, &cfg_json));
-        if !same {
+    let (weights, start, adam, mut rows, mut average) = if opts.resume {
+        let ck = DetectorCheckpoint::load(&ckpt_path)?;
+        if !crate::checkpoint::same_config_but_steps(&ck.train_config, &cfg_json) {
             return Err(TrainError::Config(format!(
                 "{} was written by a different config; resume needs the same one (only steps \
                  may change)",
                 ckpt_path.display()
             )));
         }
-        let step: u64 = meta
-            .get(STEP_KEY)
-            .and_then(|s| s.parse().ok())
-            .ok_or_else(|| TrainError::io(&ckpt_path, "no step in the metadata"))?;
+        let step = ck.step;
         crate::trainer::check_resume_steps(cfg.steps, step, &ckpt_path)?;
-        let mut adam = Vec::new();
-        for (k, (_, m)) in &extra {
-            if let Some(n) = k.strip_prefix(M_PREFIX) {
-                let v = extra.get(&format!("{V_PREFIX}{n}")).ok_or_else(|| {
-                    TrainError::io(&ckpt_path, format!("no second moment of {n}"))
-                })?;
-                adam.push((n.to_string(), m.clone(), v.1.clone()));
-            }
-        }
         let mut rows = if log_path.exists() {
             load_log(&log_path)?
         } else {
             Vec::new()
         };
         rows.retain(|r| r.step <= step);
-        (w, step, Some(adam), rows)
-    } else if let Some(p) = &cfg.init_weights {
-        (initial_detector(p, cfg)?, 0, None, Vec::new())
+        (ck.weights, step, Some(ck.adam), rows, ck.average)
     } else {
-        // Anchors from the boxes of a fixed sample of scenes.
-        let mut wh = Vec::new();
-        let mut i = 0;
-        while i < cfg.anchor_images {
-            let n = (cfg.anchor_images - i).min(16);
-            for s in sampler.sample(cfg.seed ^ ANCHOR_SEED, i as u64, n)? {
-                wh.extend(s.boxes.iter().map(|(_, b)| [b[2] - b[0], b[3] - b[1]]));
+        // A fresh run's folder holds no average of an earlier run's.
+        for f in ["detector_average.safetensors", "validation_average.json"] {
+            let p = opts.out.join(f);
+            if p.exists() {
+                std::fs::remove_file(&p).map_err(|e| TrainError::io(&p, e))?;
             }
-            i += n;
         }
-        let anchors = fit_anchors(&wh, 2 * ANCHORS_PER_SCALE, cfg.seed).map_err(detect_err)?;
-        let dc = DetectorConfig {
-            input_width: cfg.network.input_width,
-            input_height: cfg.network.input_height,
-            backbone: cfg.network.backbone,
-            widths: cfg.network.widths,
-            objects: cfg.objects.clone(),
-            anchors,
-        };
-        let mut w = DetectorWeights::init(&dc, cfg.seed).map_err(detect_err)?;
-        if let Some(p) = &cfg.pretrained_encoder {
-            w.load_backbone(p).map_err(detect_err)?;
+        if let Some(p) = &cfg.init_weights {
+            (initial_detector(p, cfg)?, 0, None, Vec::new(), None)
+        } else {
+            let w = fresh_detector(cfg, &mut sampler)?;
+            (w, 0, None, Vec::new(), None)
         }
-        (w, 0, None, Vec::new())
     };
     let dc = weights.config.clone();
     let mut net = TrainableDetector::new(ctx.clone(), &weights).map_err(detect_err)?;
@@ -956,6 +1081,12 @@ pub fn train_detector(
     let bs = cfg.batch_size;
     let started = Instant::now();
     let mut last_val = rows.iter().rev().find_map(|r| r.val);
+    // Boxes kept per class in validation: one, unless a scene repeats a model.
+    let per_class = if cfg.scenes.repeat_models {
+        cfg.scenes.max_objects
+    } else {
+        1
+    };
     let mut step = start;
     while step < end {
         step += 1;
@@ -978,14 +1109,16 @@ pub fn train_detector(
             samples_per_s: bs as f64 / t0.elapsed().as_secs_f64(),
             val: None,
         };
+        if cfg.average.is_some_and(|a| a.takes(step)) {
+            let w = net.export().map_err(detect_err)?;
+            match &mut average {
+                Some(a) => a.add(&w)?,
+                None => average = Some(DetectorMean { count: 1, mean: w }),
+            }
+        }
         if step % cfg.validation_every == 0 || step == cfg.steps {
             let w = net.export().map_err(detect_err)?;
             let mut det = Detector::new(ctx.clone(), &w).map_err(detect_err)?;
-            let per_class = if cfg.scenes.repeat_models {
-                cfg.scenes.max_objects
-            } else {
-                1
-            };
             let m = validate_detector(&mut det, &val_set, per_class)?;
             row.val = Some(m);
             last_val = Some(m);
@@ -1004,7 +1137,7 @@ pub fn train_detector(
             b.set_message(format!("loss {loss:.4}{v}"));
         }
         if step % cfg.checkpoint_every == 0 || step == cfg.steps {
-            save_checkpoint(&net, step, &cfg_json, &ckpt_path)?;
+            save_checkpoint(&net, step, &cfg_json, average.as_ref(), &ckpt_path)?;
             dpod_mesh::write_atomic(&log_path, log_csv(&rows).as_bytes())
                 .map_err(|e| TrainError::io(&log_path, e))?;
             plot(&rows, &opts.out.join("curves.png"))?;
@@ -1014,11 +1147,27 @@ pub fn train_detector(
         b.finish();
     }
     let model = opts.out.join("detector.safetensors");
+    let mut averaged = None;
     if step == cfg.steps {
         net.export()
             .map_err(detect_err)?
             .save(&model)
             .map_err(detect_err)?;
+        if let Some(a) = &average {
+            let p = opts.out.join("detector_average.safetensors");
+            a.mean.save(&p).map_err(detect_err)?;
+            let mut det = Detector::new(ctx.clone(), &a.mean).map_err(detect_err)?;
+            let m = validate_detector(&mut det, &val_set, per_class)?;
+            let json = serde_json::to_string_pretty(&serde_json::json!({
+                "step": step,
+                "averaged": a.count,
+                "metrics": m,
+            }))
+            .expect("metrics serialise");
+            let v = opts.out.join("validation_average.json");
+            dpod_mesh::write_atomic(&v, json.as_bytes()).map_err(|e| TrainError::io(&v, e))?;
+            averaged = Some((p, a.count, m));
+        }
     }
     let steps_run = step - start;
     let k = (rows.len() / 5).clamp(1, 20);
@@ -1031,6 +1180,7 @@ pub fn train_detector(
         last_mean_loss: mean(&rows[rows.len().saturating_sub(k)..]),
         validation: last_val,
         model,
+        average: averaged,
     })
 }
 
@@ -1064,6 +1214,7 @@ mod tests {
             init_weights: None,
             pretrained_encoder: None,
             frozen: vec![],
+            average: None,
         }
     }
 
@@ -1118,6 +1269,30 @@ mod tests {
         .expect_err("every model excluded")
         .to_string();
         assert!(err.contains("exclude"), "{err}");
+    }
+
+    /// `average` (added later) is absent from an earlier run's config and from the serialised
+    /// default, parses where given, and a grid that averages nothing is refused.
+    #[test]
+    fn weight_averaging_parses_is_not_written_by_default_and_is_checked() {
+        let mut c = config();
+        let json = serde_json::to_string(&c).unwrap();
+        assert!(!json.contains("average"), "{json}");
+        let given = json.replace(
+            r#""steps":10,"#,
+            r#""steps":10,"average":{"from":6,"every":2},"#,
+        );
+        let back: DetectTrainConfig = serde_json::from_str(&given).unwrap();
+        assert_eq!(back.average, Some(WeightAverage { from: 6, every: 2 }));
+        assert_eq!(back.validate(), Ok(()));
+        c.average = Some(WeightAverage { from: 11, every: 1 });
+        let e = c.validate().unwrap_err();
+        assert!(
+            e.contains("average.from 11") && e.contains("nothing"),
+            "{e}"
+        );
+        c.average = Some(WeightAverage { from: 2, every: 0 });
+        assert!(c.validate().unwrap_err().contains("average.every"));
     }
 
     /// `scenes.clutter.textured`: that many more copies of each model, textured (no colours,

@@ -38,7 +38,7 @@ pub use config::{
 pub use data::{load_synth_models, sampler_config, CropBatch};
 pub use detect::{
     scene_sampler, train_detector, validate_detector, ClutterConfig, DetectNetwork, DetectSummary,
-    DetectTrainConfig, SceneConfig, TableConfig,
+    DetectTrainConfig, DetectorCheckpoint, DetectorMean, SceneConfig, TableConfig,
 };
 pub use log::{LogRow, TrainLog};
 pub use trainer::{
