@@ -1,6 +1,6 @@
 //! Photometric augmentation of rendered crops (paper, "RGB Data Preparation": the colour
 //! augmentations of the backbone): white balance, brightness, contrast, saturation, hue,
-//! Gaussian noise, blur.
+//! Gaussian noise, blur, and the camera's own blur.
 use rand::Rng;
 
 /// Ranges of the photometric augmentation (the `sampler.photometric` of a training config:
@@ -30,6 +30,17 @@ pub struct Photometric {
     /// equal on `--resume`.
     #[serde(skip_serializing_if = "is_zero")]
     pub specular: f32,
+    /// The camera's own softness (optics, demosaicing): applied last, after the noise, which
+    /// it smooths as a camera's processing does, a Gaussian blur of σ uniform in
+    /// `0..camera_blur` camera pixels, i.e. σ / `camera_px` pixels of an image whose pixels
+    /// span `camera_px` camera pixels (a crop of a target far larger in the camera image than
+    /// the crop is blurred less). Real LM-O crops are far smoother than rendered ones: in the
+    /// interior of the cat's crops (1.07 camera pixels per crop pixel in median) the RMS
+    /// Laplacian is 0.025 real, 0.069 rendered without noise or blur, 0.023 rendered and
+    /// blurred by σ = 1 crop pixel. 0 (the default) draws nothing, so a stream of samples
+    /// without it is unchanged; not serialised at 0.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub camera_blur: f32,
 }
 
 fn is_zero(v: &f32) -> bool {
@@ -47,6 +58,7 @@ impl Default for Photometric {
             blur: 0.3,
             white_balance: 0.0,
             specular: 0.0,
+            camera_blur: 0.0,
         }
     }
 }
@@ -62,6 +74,7 @@ impl Photometric {
         blur: 0.0,
         white_balance: 0.0,
         specular: 0.0,
+        camera_blur: 0.0,
     };
 
     /// Every range finite and non-negative, `blur` a probability; the error names the field.
@@ -74,6 +87,7 @@ impl Photometric {
             ("noise", self.noise),
             ("white_balance", self.white_balance),
             ("specular", self.specular),
+            ("camera_blur", self.camera_blur),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(format!("{name} must be finite and >= 0, not {v}"));
@@ -107,8 +121,17 @@ fn gaussian(rng: &mut impl Rng) -> f32 {
     (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos()
 }
 
-/// Applies a random photometric augmentation to interleaved RGB (`w × h`) in place.
-pub fn photometric(rgb: &mut [u8], w: usize, h: usize, p: &Photometric, rng: &mut impl Rng) {
+/// Applies a random photometric augmentation to interleaved RGB (`w × h`) in place; each
+/// pixel spans `camera_px` camera pixels (for [`Photometric::camera_blur`]; a crop's scale,
+/// the inverse of a letterboxed scene's).
+pub fn photometric(
+    rgb: &mut [u8],
+    w: usize,
+    h: usize,
+    p: &Photometric,
+    camera_px: f64,
+    rng: &mut impl Rng,
+) {
     let b = rng.random_range(-p.brightness..=p.brightness);
     let c = 1.0 + rng.random_range(-p.contrast..=p.contrast);
     let s = 1.0 + rng.random_range(-p.saturation..=p.saturation);
@@ -165,12 +188,63 @@ pub fn photometric(rgb: &mut [u8], w: usize, h: usize, p: &Photometric, rng: &mu
             }
         }
     }
+    if p.camera_blur > 0.0 {
+        // Noise, then the camera's blur, then quantisation.
+        for v in px.iter_mut() {
+            for c in v.iter_mut() {
+                *c += sigma * gaussian(rng);
+            }
+        }
+        let sigma_cam = rng.random_range(0.0..p.camera_blur) as f64;
+        gaussian_blur(&mut px, w, h, sigma_cam / camera_px.max(1e-6));
+        for (out, v) in rgb.chunks_exact_mut(3).zip(&px) {
+            for i in 0..3 {
+                out[i] = (v[i].clamp(0.0, 1.0) * 255.0).round() as u8;
+            }
+        }
+        return;
+    }
     for (out, v) in rgb.chunks_exact_mut(3).zip(&px) {
         for i in 0..3 {
             let noisy = v[i] + sigma * gaussian(rng);
             out[i] = (noisy.clamp(0.0, 1.0) * 255.0).round() as u8;
         }
     }
+}
+
+/// Separable Gaussian blur of standard deviation `sigma` pixels (taps to ±⌈3σ⌉, normalised;
+/// edge pixels repeated beyond the border, so a constant image stays constant). Below 0.05
+/// pixels it leaves the image alone.
+fn gaussian_blur(px: &mut [[f32; 3]], w: usize, h: usize, sigma: f64) {
+    if sigma.is_nan() || sigma < 0.05 || w == 0 || h == 0 {
+        return;
+    }
+    let r = (3.0 * sigma).ceil() as isize;
+    let taps: Vec<f64> = (-r..=r)
+        .map(|d| (-(d * d) as f64 / (2.0 * sigma * sigma)).exp())
+        .collect();
+    let norm: f64 = taps.iter().sum();
+    let taps: Vec<f32> = taps.iter().map(|t| (t / norm) as f32).collect();
+    let pass = |src: &[[f32; 3]], len: usize, at: &dyn Fn(usize, usize) -> usize, lines: usize| {
+        let mut out = vec![[0.0f32; 3]; src.len()];
+        for line in 0..lines {
+            for i in 0..len {
+                let mut acc = [0.0f32; 3];
+                for (k, t) in taps.iter().enumerate() {
+                    let j = (i as isize + k as isize - r).clamp(0, len as isize - 1) as usize;
+                    let v = src[at(line, j)];
+                    for c in 0..3 {
+                        acc[c] += t * v[c];
+                    }
+                }
+                out[at(line, i)] = acc;
+            }
+        }
+        out
+    };
+    let rows = pass(px, w, &|y, x| y * w + x, h);
+    let cols = pass(&rows, h, &|x, y| y * w + x, w);
+    px.copy_from_slice(&cols);
 }
 
 /// A square `s × s` RGB crop whose pixels are `scale` camera pixels wide (`scale < 1`: the
@@ -234,7 +308,7 @@ mod tests {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         let orig: Vec<u8> = (0..5 * 4 * 3).map(|i| (i * 37 % 256) as u8).collect();
         let mut img = orig.clone();
-        photometric(&mut img, 5, 4, &Photometric::NONE, &mut rng);
+        photometric(&mut img, 5, 4, &Photometric::NONE, 1.0, &mut rng);
         assert_eq!(img, orig);
         // Defaults change it, deterministically per seed.
         let (mut a, mut b) = (orig.clone(), orig.clone());
@@ -243,6 +317,7 @@ mod tests {
             5,
             4,
             &Photometric::default(),
+            1.0,
             &mut rand_chacha::ChaCha8Rng::seed_from_u64(1),
         );
         photometric(
@@ -250,10 +325,91 @@ mod tests {
             5,
             4,
             &Photometric::default(),
+            1.0,
             &mut rand_chacha::ChaCha8Rng::seed_from_u64(1),
         );
         assert_eq!(a, b);
         assert_ne!(a, orig);
+    }
+
+    /// `camera_blur`: an impulse spreads over σ = σ_cam / camera_px pixels (its second
+    /// moment), a constant image stays constant, the mean is kept, and without it the image
+    /// and the random stream are what they were; negative or NaN values are refused.
+    #[test]
+    fn camera_blur_spreads_by_the_camera_sigma_over_the_pixel_scale() {
+        let (w, h) = (41, 41);
+        let mut impulse = vec![0u8; w * h * 3];
+        let centre = (20 * w + 20) * 3;
+        impulse[centre..centre + 3].copy_from_slice(&[255, 255, 255]);
+        let cb = Photometric {
+            camera_blur: 4.0,
+            ..Photometric::NONE
+        };
+        // The spread (RMS distance along x) of an impulse's light.
+        let spread = |img: &[u8]| {
+            let mass: f64 = (0..w * h).map(|p| img[p * 3] as f64).sum();
+            let var: f64 = (0..w * h)
+                .map(|p| img[p * 3] as f64 * ((p % w) as f64 - 20.0).powi(2))
+                .sum::<f64>()
+                / mass;
+            (var.sqrt(), mass)
+        };
+        // The kernel: σ = 1.5 pixels spreads an impulse by 1.5 and keeps its mass.
+        let mut px: Vec<[f32; 3]> = impulse
+            .chunks_exact(3)
+            .map(|v| [v[0] as f32, v[1] as f32, v[2] as f32])
+            .collect();
+        gaussian_blur(&mut px, w, h, 1.5);
+        let mass: f32 = px.iter().map(|v| v[0]).sum();
+        let var: f32 = px
+            .iter()
+            .enumerate()
+            .map(|(p, v)| v[0] * ((p % w) as f32 - 20.0).powi(2))
+            .sum::<f32>()
+            / mass;
+        assert!((var.sqrt() - 1.5).abs() < 0.03, "spread {}", var.sqrt());
+        assert!((mass - 255.0).abs() < 0.01, "mass {mass}");
+        // Through `photometric`: the same draw (the same seed) spreads half as far where each
+        // pixel spans two camera pixels.
+        let run = |camera_px: f64| {
+            let mut img = impulse.clone();
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+            photometric(&mut img, w, h, &cb, camera_px, &mut rng);
+            assert_eq!(img[centre], img[centre + 1], "every channel alike");
+            spread(&img)
+        };
+        // (The tails below half a grey level round to 0, so the u8 image's mass is not kept.)
+        let ((s1, _), (s2, _)) = (run(1.0), run(2.0));
+        assert!(s1 > 1.2 && s1 < 4.0, "the seed's σ in 0..4 shows: {s1}");
+        assert!((s1 / s2 - 2.0).abs() < 0.2, "spreads {s1} and {s2}");
+        let mut flat = vec![90u8; 9 * 7 * 3];
+        photometric(
+            &mut flat,
+            9,
+            7,
+            &cb,
+            1.0,
+            &mut rand_chacha::ChaCha8Rng::seed_from_u64(2),
+        );
+        assert!(
+            flat.iter().all(|&v| v == 90),
+            "a constant image stays constant"
+        );
+        // Off: the image and the stream as without the field.
+        let orig: Vec<u8> = (0..6 * 5 * 3).map(|i| (i * 53 % 256) as u8).collect();
+        let (mut a, mut ra) = (orig.clone(), rand_chacha::ChaCha8Rng::seed_from_u64(8));
+        let (mut b, mut rb) = (orig.clone(), rand_chacha::ChaCha8Rng::seed_from_u64(8));
+        photometric(&mut a, 6, 5, &Photometric::default(), 1.0, &mut ra);
+        photometric(&mut b, 6, 5, &Photometric::default(), 3.0, &mut rb);
+        assert_eq!(a, b, "camera_px matters only with camera_blur");
+        assert_eq!(ra.random::<u64>(), rb.random::<u64>());
+        for bad in [-1.0, f32::NAN] {
+            let p = Photometric {
+                camera_blur: bad,
+                ..Photometric::default()
+            };
+            assert!(p.validate().unwrap_err().contains("camera_blur"));
+        }
     }
 
     #[test]
@@ -265,7 +421,7 @@ mod tests {
             ..Photometric::NONE
         };
         let mut img = orig.clone();
-        photometric(&mut img, 7, 5, &wb, &mut rng);
+        photometric(&mut img, 7, 5, &wb, 1.0, &mut rng);
         assert_ne!(img, orig);
         let mut gains = Vec::new();
         for c in 0..3 {

@@ -692,7 +692,7 @@ impl CropSampler {
             if cfg.camera_resolution {
                 camera_resolution(&mut rgb, s, plan.crop.scale);
             }
-            photometric(&mut rgb, s, s, &cfg.photometric, rng);
+            photometric(&mut rgb, s, s, &cfg.photometric, plan.crop.scale, rng);
             let (input, channels) = match cfg.modality {
                 Modality::Rgb => {
                     let mut input = vec![0.0f32; 3 * s * s];

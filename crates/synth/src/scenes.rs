@@ -466,6 +466,8 @@ impl SceneSampler {
             .limits
             .max_storage_buffer_binding_size as usize;
         let per_call = (limit / (16 * w * h * s * s)).clamp(1, 16);
+        // Camera pixels per image pixel (the letterbox shrinks the camera image).
+        let camera_px = 1.0 / self.render_intrinsics().1;
         let mut images = Vec::with_capacity(n);
         for chunk in views.chunks(per_call) {
             images.extend(
@@ -503,7 +505,7 @@ impl SceneSampler {
                     }
                 }
             }
-            photometric(&mut rgb, w, h, &cfg.photometric, rng);
+            photometric(&mut rgb, w, h, &cfg.photometric, camera_px, rng);
             let mut boxes = Vec::new();
             let mut ignore = Vec::new();
             let mut poses = Vec::new();
