@@ -8,11 +8,13 @@
 //!
 //! Two tests. `refinement_of_three_real_pairs` (CI) refines the first 3 of the 25 sets as drawn
 //! (6 images, ~45 targets, where one instance turning moves the AR by up to about 0.02): it
-//! holds the structure exactly and the AR within [`SUBSET_AR_SLACK`]; measured 0.3745 -> 0.3851
-//! with the cat's stage 6 (before it 0.3585 -> 0.3691; the first 6 sets: 0.3478 -> 0.3582). `refinement_of_all_fifty_real_images` holds the contract
-//! without slack on the whole set, the sample `dpod refine` users see; it takes about 22 minutes
-//! on 2 cores (the soft rasterizer's 80 iterations per object and set, ~50 s a set), most of
-//! CI's 30 minutes on its own, so it is `#[ignore]`d: run it with
+//! holds the structure exactly and the AR within [`SUBSET_AR_SLACK`]; measured 0.3926 -> 0.4032
+//! with the ape's stage 4, the duck's stage 5 and the eggbox's stage 8 (with the cat's stage 6
+//! before them 0.3745 -> 0.3851, before it 0.3585 -> 0.3691; the first 6 sets: 0.3478 -> 0.3582).
+//! `refinement_of_all_fifty_real_images` holds the contract without slack on the whole set, the
+//! sample `dpod refine` users see; it takes 6 to 25 minutes on 2 cores (the soft rasterizer's
+//! 80 iterations per object and set, 13–60 s a set: 332 s alone on 2026-12-25, 1555 s beside
+//! other work on 2026-12-24), too much of CI's 30 minutes, so it is `#[ignore]`d: run it with
 //! `cargo test -p dpod-tests --test integration refine_lmo_real:: -- --ignored` whenever the refiner or the
 //! shipped networks change.
 //!
@@ -33,7 +35,10 @@
 //! whose ground truth gives the cameras). With the cat's stage 6 (2026-12-25): 0.3263 -> 0.3325
 //! (AR_MSSD 0.1690 -> 0.1775, AR_MSPD 0.4836 -> 0.4874; the can 0.275 -> 0.313 again, the cat
 //! 0.397 -> 0.402, the holepuncher 0.209 -> 0.211); the test took 478 s that day, beside a CI
-//! run (the machine's speed varies by up to 3x between days).
+//! run (the machine's speed varies by up to 3x between days). With the ape's stage 4, the duck's
+//! stage 5 and the eggbox's stage 8 (2026-12-25, morning): 0.3329 -> 0.3397 (AR_MSSD 0.1729 ->
+//! 0.1816, AR_MSPD 0.4929 -> 0.4978; the can 0.275 -> 0.313, the ape 0.457 -> 0.466, the duck
+//! 0.329 -> 0.327, the eggbox level); 332 s alone.
 use std::collections::BTreeSet;
 use std::path::PathBuf;
 
