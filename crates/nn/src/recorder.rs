@@ -32,8 +32,12 @@ impl ConvParams {
     /// vec4s (`conv_common_v4.wgsl`).
     pub(crate) fn quad_stores(&self) -> bool {
         let v = &self.v;
-        let res: &[usize] = if v[26] != 0 { &[24, 25] } else { &[] };
-        [6, 22, 23]
+        let res: &[usize] = if v[CP_HAS_RES] != 0 {
+            &[CP_RES_CSTRIDE, CP_RES_COFF]
+        } else {
+            &[]
+        };
+        [CP_COUT, CP_OUT_CSTRIDE, CP_OUT_COFF]
             .iter()
             .chain(res)
             .all(|&i| v[i].is_multiple_of(4))
@@ -42,6 +46,14 @@ impl ConvParams {
 
 /// Index of `m` (output pixels) in [`ConvParams`].
 pub(crate) const CP_M: usize = 27;
+/// Indices of Cout, the output's and the residual's channel strides and offsets, and
+/// `has_res` in [`ConvParams`].
+const CP_COUT: usize = 6;
+const CP_OUT_CSTRIDE: usize = 22;
+const CP_OUT_COFF: usize = 23;
+const CP_RES_CSTRIDE: usize = 24;
+const CP_RES_COFF: usize = 25;
+const CP_HAS_RES: usize = 26;
 
 #[repr(C)]
 #[derive(Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
@@ -262,7 +274,7 @@ impl Recorder {
         let z = u(cout_pad / (4 * TEX_QUADS));
         let grid = [pix[0], pix[1], z];
         // Every store a whole channel quad: the twin with vec4 stores.
-        let (shader, _) = quad_twin(params.quad_stores(), scalar, v4, 0);
+        let shader = if params.quad_stores() { v4 } else { scalar };
         self.dispatch_conv_texture(b, shader, entry, x, wtex, bias, residual, out, params, grid)
     }
 

@@ -188,26 +188,19 @@ pub fn photometric(
             }
         }
     }
-    if p.camera_blur > 0.0 {
-        // Noise, then the camera's blur, then quantisation.
-        for v in px.iter_mut() {
-            for c in v.iter_mut() {
-                *c += sigma * gaussian(rng);
-            }
+    // Noise, then the camera's blur (where drawn), then quantisation.
+    for v in px.iter_mut() {
+        for c in v.iter_mut() {
+            *c += sigma * gaussian(rng);
         }
+    }
+    if p.camera_blur > 0.0 {
         let sigma_cam = rng.random_range(0.0..p.camera_blur) as f64;
         gaussian_blur(&mut px, w, h, sigma_cam / camera_px.max(1e-6));
-        for (out, v) in rgb.chunks_exact_mut(3).zip(&px) {
-            for i in 0..3 {
-                out[i] = (v[i].clamp(0.0, 1.0) * 255.0).round() as u8;
-            }
-        }
-        return;
     }
     for (out, v) in rgb.chunks_exact_mut(3).zip(&px) {
         for i in 0..3 {
-            let noisy = v[i] + sigma * gaussian(rng);
-            out[i] = (noisy.clamp(0.0, 1.0) * 255.0).round() as u8;
+            out[i] = (v[i].clamp(0.0, 1.0) * 255.0).round() as u8;
         }
     }
 }

@@ -1,20 +1,55 @@
 //! The running mean of a run's weights along its tail ([`crate::WeightAverage`]).
 use std::collections::BTreeMap;
+use std::path::Path;
 
 use dpod_cenet::CenetWeights;
+use dpod_detect::DetectorWeights;
 
 use crate::TrainError;
 
-/// The mean of `count` weights of one network, every tensor (batch-norm statistics included).
-#[derive(Clone, Debug)]
-pub struct WeightMean {
-    pub count: u64,
-    pub mean: CenetWeights,
+/// Weights whose every tensor can be averaged: CENet's and the detector's.
+pub trait AveragedWeights: Clone {
+    /// name → (shape, row-major data).
+    fn tensors(&self) -> &Tensors;
+    fn tensors_mut(&mut self) -> &mut Tensors;
+    /// Whether `other` is the same network (config), so that the two can be averaged.
+    fn same_network(&self, other: &Self) -> bool;
 }
 
-impl WeightMean {
+impl AveragedWeights for CenetWeights {
+    fn tensors(&self) -> &Tensors {
+        &self.tensors
+    }
+    fn tensors_mut(&mut self) -> &mut Tensors {
+        &mut self.tensors
+    }
+    fn same_network(&self, other: &Self) -> bool {
+        self.config == other.config
+    }
+}
+
+impl AveragedWeights for DetectorWeights {
+    fn tensors(&self) -> &Tensors {
+        &self.tensors
+    }
+    fn tensors_mut(&mut self) -> &mut Tensors {
+        &mut self.tensors
+    }
+    fn same_network(&self, other: &Self) -> bool {
+        self.config == other.config
+    }
+}
+
+/// The mean of `count` weights of one network, every tensor (batch-norm statistics included).
+#[derive(Clone, Debug, PartialEq)]
+pub struct WeightMean<W = CenetWeights> {
+    pub count: u64,
+    pub mean: W,
+}
+
+impl<W: AveragedWeights> WeightMean<W> {
     /// The mean of one set of weights: the weights.
-    pub fn new(first: CenetWeights) -> Self {
+    pub fn new(first: W) -> Self {
         Self {
             count: 1,
             mean: first,
@@ -24,25 +59,25 @@ impl WeightMean {
     /// Adds `w` to the mean: `mean += (w - mean) / count`, in f64 and rounded once to f32, so
     /// the result depends only on the weights added and their order (a resumed run's mean is an
     /// unbroken run's, bit for bit).
-    pub fn add(&mut self, w: &CenetWeights) -> Result<(), TrainError> {
-        if w.config != self.mean.config {
+    pub fn add(&mut self, w: &W) -> Result<(), TrainError> {
+        if !w.same_network(&self.mean) {
             return Err(TrainError::Config(
                 "weight averaging: the weights added are of another network".into(),
             ));
         }
         self.count += 1;
-        add_to_mean(&mut self.mean.tensors, &w.tensors, self.count)
+        add_to_mean(self.mean.tensors_mut(), w.tensors(), self.count)
     }
 }
 
 /// Named tensors: name → (shape, row-major data), as CENet and detector weights hold them.
-pub(crate) type Tensors = BTreeMap<String, (Vec<usize>, Vec<f32>)>;
+pub type Tensors = BTreeMap<String, (Vec<usize>, Vec<f32>)>;
 
 /// Makes `mean`, the mean of `count - 1` sets of tensors, the mean of `count` with `w`:
 /// `mean += (w - mean) / count`, in f64 and rounded once to f32, so the result depends only
 /// on the tensors added and their order (a resumed run's mean is an unbroken run's, bit for
 /// bit).
-pub(crate) fn add_to_mean(mean: &mut Tensors, w: &Tensors, count: u64) -> Result<(), TrainError> {
+fn add_to_mean(mean: &mut Tensors, w: &Tensors, count: u64) -> Result<(), TrainError> {
     if w.len() != mean.len() {
         return Err(TrainError::Config(format!(
             "weight averaging: {} tensors added to a mean of {}",
@@ -66,4 +101,32 @@ pub(crate) fn add_to_mean(mean: &mut Tensors, w: &Tensors, count: u64) -> Result
         }
     }
     Ok(())
+}
+
+/// A fresh run's output folder holds no average of an earlier run's: removes `model` (the
+/// averaged weights' file) and `validation_average.json` where they are.
+pub(crate) fn remove_stale_average(out: &Path, model: &str) -> Result<(), TrainError> {
+    for f in [model, "validation_average.json"] {
+        let p = out.join(f);
+        if p.exists() {
+            std::fs::remove_file(&p).map_err(|e| TrainError::io(&p, e))?;
+        }
+    }
+    Ok(())
+}
+
+/// Writes `{"step", ["averaged",] "metrics"}` atomically to `path` (a run's
+/// `validation.json`, or with `averaged` its `validation_average.json`).
+pub(crate) fn write_validation(
+    path: &Path,
+    step: u64,
+    averaged: Option<u64>,
+    metrics: &impl serde::Serialize,
+) -> Result<(), TrainError> {
+    let mut v = serde_json::json!({"step": step, "metrics": metrics});
+    if let Some(n) = averaged {
+        v["averaged"] = n.into();
+    }
+    let json = serde_json::to_string_pretty(&v).expect("metrics serialise");
+    dpod_mesh::write_atomic(path, json.as_bytes()).map_err(|e| TrainError::io(path, e))
 }

@@ -27,9 +27,9 @@ use dpod_render::Intrinsics;
 use dpod_synth::{Backgrounds, Photometric, SceneSample, SceneSampler, SceneSamplerConfig};
 use serde::{Deserialize, Serialize};
 
-use crate::average::add_to_mean;
 use crate::{
     load_synth_models, CameraConfig, RotationConfig, TrainError, TrainOptions, WeightAverage,
+    WeightMean,
 };
 
 const VALIDATION_SEED: u64 = 0x0de7_ec70_7a11_da7e;
@@ -791,25 +791,6 @@ fn detect_err(e: dpod_detect::DetectError) -> TrainError {
     TrainError::Config(format!("detector: {e}"))
 }
 
-/// The running mean of a detector run's weights ([`DetectTrainConfig::average`]).
-#[derive(Clone, Debug, PartialEq)]
-pub struct DetectorMean {
-    pub count: u64,
-    pub mean: DetectorWeights,
-}
-
-impl DetectorMean {
-    fn add(&mut self, w: &DetectorWeights) -> Result<(), TrainError> {
-        if w.config != self.mean.config {
-            return Err(TrainError::Config(
-                "weight averaging: the weights added are of another detector".into(),
-            ));
-        }
-        self.count += 1;
-        add_to_mean(&mut self.mean.tensors, &w.tensors, self.count)
-    }
-}
-
 /// What a detector run's `checkpoint.safetensors` holds.
 #[derive(Clone, Debug)]
 pub struct DetectorCheckpoint {
@@ -822,7 +803,7 @@ pub struct DetectorCheckpoint {
     pub adam: Vec<(String, Vec<f32>, Vec<f32>)>,
     /// The running mean of the weights so far, where the config averages them and its first
     /// step has passed.
-    pub average: Option<DetectorMean>,
+    pub average: Option<WeightMean<DetectorWeights>>,
 }
 
 impl DetectorCheckpoint {
@@ -860,7 +841,7 @@ impl DetectorCheckpoint {
                     }
                     *data = d;
                 }
-                Some(DetectorMean { count, mean })
+                Some(WeightMean { count, mean })
             }
         };
         if let Some(k) = extra.keys().find(|k| k.starts_with(AVERAGE_PREFIX)) {
@@ -888,14 +869,16 @@ impl DetectorCheckpoint {
     }
 }
 
+/// Writes `w` (the network's weights after `step`) with the network's Adam moments and the
+/// running mean of the weights.
 fn save_checkpoint(
     net: &TrainableDetector,
+    w: &DetectorWeights,
     step: u64,
     cfg_json: &str,
-    average: Option<&DetectorMean>,
+    average: Option<&WeightMean<DetectorWeights>>,
     path: &Path,
 ) -> Result<(), TrainError> {
-    let w = net.export().map_err(detect_err)?;
     let mut extra = BTreeMap::new();
     for (n, m, v) in net.optimizer_state().map_err(detect_err)? {
         extra.insert(format!("{M_PREFIX}{n}"), (vec![m.len()], m));
@@ -1045,13 +1028,7 @@ pub fn train_detector(
         rows.retain(|r| r.step <= step);
         (ck.weights, step, Some(ck.adam), rows, ck.average)
     } else {
-        // A fresh run's folder holds no average of an earlier run's.
-        for f in ["detector_average.safetensors", "validation_average.json"] {
-            let p = opts.out.join(f);
-            if p.exists() {
-                std::fs::remove_file(&p).map_err(|e| TrainError::io(&p, e))?;
-            }
-        }
+        crate::average::remove_stale_average(&opts.out, "detector_average.safetensors")?;
         if let Some(p) = &cfg.init_weights {
             (initial_detector(p, cfg)?, 0, None, Vec::new(), None)
         } else {
@@ -1088,6 +1065,8 @@ pub fn train_detector(
         1
     };
     let mut step = start;
+    // The weights after the last step, where the loop read them back.
+    let mut final_weights = None;
     while step < end {
         step += 1;
         let t0 = Instant::now();
@@ -1109,24 +1088,28 @@ pub fn train_detector(
             samples_per_s: bs as f64 / t0.elapsed().as_secs_f64(),
             val: None,
         };
-        if cfg.average.is_some_and(|a| a.takes(step)) {
-            let w = net.export().map_err(detect_err)?;
+        let last = step == cfg.steps;
+        let validating = step % cfg.validation_every == 0 || last;
+        let checkpointing = step % cfg.checkpoint_every == 0 || last;
+        let averaging = cfg.average.is_some_and(|a| a.takes(step));
+        // One readback of the weights for whatever this step needs them for.
+        let weights = if validating || checkpointing || averaging {
+            Some(net.export().map_err(detect_err)?)
+        } else {
+            None
+        };
+        if let (true, Some(w)) = (averaging, &weights) {
             match &mut average {
-                Some(a) => a.add(&w)?,
-                None => average = Some(DetectorMean { count: 1, mean: w }),
+                Some(a) => a.add(w)?,
+                None => average = Some(WeightMean::new(w.clone())),
             }
         }
-        if step % cfg.validation_every == 0 || step == cfg.steps {
-            let w = net.export().map_err(detect_err)?;
-            let mut det = Detector::new(ctx.clone(), &w).map_err(detect_err)?;
+        if let (true, Some(w)) = (validating, &weights) {
+            let mut det = Detector::new(ctx.clone(), w).map_err(detect_err)?;
             let m = validate_detector(&mut det, &val_set, per_class)?;
             row.val = Some(m);
             last_val = Some(m);
-            let json =
-                serde_json::to_string_pretty(&serde_json::json!({"step": step, "metrics": m}))
-                    .expect("metrics serialise");
-            let p = opts.out.join("validation.json");
-            dpod_mesh::write_atomic(&p, json.as_bytes()).map_err(|e| TrainError::io(&p, e))?;
+            crate::average::write_validation(&opts.out.join("validation.json"), step, None, &m)?;
         }
         rows.push(row);
         if let Some(b) = &bar {
@@ -1136,11 +1119,14 @@ pub fn train_detector(
             });
             b.set_message(format!("loss {loss:.4}{v}"));
         }
-        if step % cfg.checkpoint_every == 0 || step == cfg.steps {
-            save_checkpoint(&net, step, &cfg_json, average.as_ref(), &ckpt_path)?;
+        if let (true, Some(w)) = (checkpointing, &weights) {
+            save_checkpoint(&net, w, step, &cfg_json, average.as_ref(), &ckpt_path)?;
             dpod_mesh::write_atomic(&log_path, log_csv(&rows).as_bytes())
                 .map_err(|e| TrainError::io(&log_path, e))?;
             plot(&rows, &opts.out.join("curves.png"))?;
+        }
+        if last {
+            final_weights = weights;
         }
     }
     if let Some(b) = &bar {
@@ -1149,23 +1135,18 @@ pub fn train_detector(
     let model = opts.out.join("detector.safetensors");
     let mut averaged = None;
     if step == cfg.steps {
-        net.export()
-            .map_err(detect_err)?
-            .save(&model)
-            .map_err(detect_err)?;
+        let w = match final_weights {
+            Some(w) => w,
+            None => net.export().map_err(detect_err)?,
+        };
+        w.save(&model).map_err(detect_err)?;
         if let Some(a) = &average {
             let p = opts.out.join("detector_average.safetensors");
             a.mean.save(&p).map_err(detect_err)?;
             let mut det = Detector::new(ctx.clone(), &a.mean).map_err(detect_err)?;
             let m = validate_detector(&mut det, &val_set, per_class)?;
-            let json = serde_json::to_string_pretty(&serde_json::json!({
-                "step": step,
-                "averaged": a.count,
-                "metrics": m,
-            }))
-            .expect("metrics serialise");
             let v = opts.out.join("validation_average.json");
-            dpod_mesh::write_atomic(&v, json.as_bytes()).map_err(|e| TrainError::io(&v, e))?;
+            crate::average::write_validation(&v, step, Some(a.count), &m)?;
             averaged = Some((p, a.count, m));
         }
     }

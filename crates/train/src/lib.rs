@@ -29,7 +29,7 @@ mod log;
 mod trainer;
 mod validate;
 
-pub use average::WeightMean;
+pub use average::{AveragedWeights, Tensors, WeightMean};
 pub use checkpoint::{checkpoint_step, Checkpoint};
 pub use config::{
     CameraConfig, CropTableConfig, FramingConfig, RotationConfig, SamplerConfig, TrainConfig,
@@ -38,7 +38,7 @@ pub use config::{
 pub use data::{load_synth_models, sampler_config, CropBatch};
 pub use detect::{
     scene_sampler, train_detector, validate_detector, ClutterConfig, DetectNetwork, DetectSummary,
-    DetectTrainConfig, DetectorCheckpoint, DetectorMean, SceneConfig, TableConfig,
+    DetectTrainConfig, DetectorCheckpoint, SceneConfig, TableConfig,
 };
 pub use log::{LogRow, TrainLog};
 pub use trainer::{

@@ -131,13 +131,7 @@ pub fn train(
         net.set_optimizer_state(a)?;
     }
     if !opts.resume {
-        // A fresh run's folder holds no average of an earlier run's.
-        for f in ["model_average.safetensors", "validation_average.json"] {
-            let p = opts.out.join(f);
-            if p.exists() {
-                std::fs::remove_file(&p).map_err(|e| TrainError::io(&p, e))?;
-            }
-        }
+        crate::average::remove_stale_average(&opts.out, "model_average.safetensors")?;
     }
     std::fs::write(opts.out.join("config.json"), &cfg_json)
         .map_err(|e| TrainError::io(&opts.out.join("config.json"), e))?;
@@ -211,13 +205,7 @@ pub fn train(
             let m = validate(&mut inf, &val_set, &obj)?;
             row.validation = Some(m);
             last_val = Some(m);
-            let json = serde_json::to_string_pretty(&serde_json::json!({
-                "step": step,
-                "metrics": m,
-            }))
-            .expect("metrics serialise");
-            let p = opts.out.join("validation.json");
-            dpod_mesh::write_atomic(&p, json.as_bytes()).map_err(|e| TrainError::io(&p, e))?;
+            crate::average::write_validation(&opts.out.join("validation.json"), step, None, &m)?;
         }
         log.rows.push(row);
         if let Some(b) = &bar {
@@ -255,14 +243,8 @@ pub fn train(
             a.mean.save(&p)?;
             let mut inf = Cenet::new(ctx.clone(), &a.mean)?;
             let m = validate(&mut inf, &val_set, &obj)?;
-            let json = serde_json::to_string_pretty(&serde_json::json!({
-                "step": step,
-                "averaged": a.count,
-                "metrics": m,
-            }))
-            .expect("metrics serialise");
             let v = opts.out.join("validation_average.json");
-            dpod_mesh::write_atomic(&v, json.as_bytes()).map_err(|e| TrainError::io(&v, e))?;
+            crate::average::write_validation(&v, step, Some(a.count), &m)?;
             averaged = Some((p, a.count, m));
         }
     }
