@@ -16,12 +16,12 @@ use dpod_eval::{EvalConfig, EvalModels};
 use dpod_geometry::PnpRansacOptions;
 use dpod_tests::{data_dir, gpu};
 
-/// Measured with ground-truth boxes (383 crops, 380 poses, 365 targets; the eggbox after
-/// stage 7, the cat after stage 6, the can after stage 5, the ape after stage 3, the others after
-/// stage 4, the shipped bf16 weights): AR_MSSD 0.169, AR_MSPD 0.484, AR (MSSD + MSPD) 0.326,
-/// ADD(-S) 0.121; mean mask IoU 0.698 against 0.592 for the box as the mask; median
-/// correspondence error 28.4 mm against 49.2 mm for the model centre as every prediction (0.58
-/// of it). After stage 3 everywhere: AR 0.233, 0.71 of the centre's error.
+/// Measured with ground-truth boxes (383 crops, 382 poses, 365 targets; the eggbox after
+/// stage 8, the cat after stage 6, the can and the duck after stage 5, the others after stage 4,
+/// the shipped bf16 weights): AR_MSSD 0.173, AR_MSPD 0.493, AR (MSSD + MSPD) 0.333, ADD(-S)
+/// 0.112; mean mask IoU 0.700 against 0.592 for the box as the mask; median correspondence
+/// error 27.8 mm against 49.2 mm for the model centre as every prediction (0.57 of it). After
+/// stage 3 everywhere: AR 0.233, 0.71 of the centre's error.
 const GT_FLOORS: Floors = Floors {
     ar: 0.30,
     ar_mspd: 0.45,
@@ -29,10 +29,10 @@ const GT_FLOORS: Floors = Floors {
 };
 /// With the built-in detector's boxes (the MobileNetV2-backbone detector after its second
 /// textured-clutter stage, stage 4; 282 poses, 207 crops on an instance of their object):
-/// AR_MSSD 0.080, AR_MSPD 0.260, AR 0.170 (0.156 after its stage 3, 0.139 after its stage 2,
-/// 0.104 after its stage 1, 0.038 with the earlier plain detector), ADD(-S) 0.044, mean mask
-/// IoU 0.775 against 0.533 for the box, median correspondence error 27.5 mm against the
-/// centre's 45.8 mm over 206 of those crops (0.60 of it).
+/// AR_MSSD 0.081, AR_MSPD 0.273, AR 0.177 (0.156 after its stage 3, 0.139 after its stage 2,
+/// 0.104 after its stage 1, 0.038 with the earlier plain detector), ADD(-S) 0.052, mean mask
+/// IoU 0.776 against 0.533 for the box, median correspondence error 27.2 mm against the
+/// centre's 45.8 mm over 206 of those crops (0.59 of it).
 const BUILTIN_FLOORS: Floors = Floors {
     ar: 0.15,
     ar_mspd: 0.23,

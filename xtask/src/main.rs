@@ -25,7 +25,8 @@
 //!   LM-O detector (`assets/lmo/detector/train.json` in `target/train-lmo-detector/`, then
 //!   each `stageK.json` there is, K = 2, 3, …, in `target/train-lmo-detector-sK/`; the last
 //!   stage's weights (the mean of its tail's where its config has `average`) and validation
-//!   metrics, every stage's log and curves into `assets/lmo/detector/`). Extra arguments go to every `dpod train` run.
+//!   metrics, every stage's log and curves into `assets/lmo/detector/`). Extra arguments go to
+//!   every `dpod train` run.
 use std::path::{Path, PathBuf};
 use std::process::{Command, ExitCode};
 
