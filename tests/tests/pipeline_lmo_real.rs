@@ -54,7 +54,6 @@ fn estimate_and_evaluate(builtin: bool) -> Option<(dpod_eval::EvalReport, CropFi
     assert_eq!(nets.networks.len(), 8, "a CENet per LM-O object");
     let predictor = nets.predictor(&ctx, &infos).unwrap();
     let mut pipeline = Pipeline::new(predictor, Variant::Rgb);
-    pipeline.crop_size = pipeline.predictor.crop_size().unwrap();
     pipeline.keep_correspondences = true;
     let mut truth =
         GroundTruthModels::load(&ctx, &ds, &infos.keys().copied().collect::<Vec<_>>()).unwrap();

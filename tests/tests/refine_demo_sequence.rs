@@ -46,7 +46,6 @@ fn joint_refinement_improves_the_demo_models_per_view_poses() {
     let nets = NetworksConfig::load(&root().join("assets/demo/cenet/networks.json")).unwrap();
     let predictor = nets.predictor(&ctx, &infos).unwrap();
     let mut pipeline = Pipeline::new(predictor, Variant::Rgb);
-    pipeline.crop_size = pipeline.predictor.crop_size().unwrap();
     let mut times = StageTimes::default();
     let estimates = estimate_scene(
         &mut pipeline,

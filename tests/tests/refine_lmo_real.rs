@@ -108,7 +108,6 @@ fn refine_real_sets(max_sets: Option<usize>) -> Option<Outcome> {
     let nets = NetworksConfig::load(&root.join("assets/lmo/cenet/networks.json")).unwrap();
     let predictor = nets.predictor(&ctx, &infos).unwrap();
     let mut pipeline = Pipeline::new(predictor, Variant::Rgb);
-    pipeline.crop_size = pipeline.predictor.crop_size().unwrap();
 
     let sid = ds.scene_ids("test").unwrap()[0];
     let scene = Scene::open(&ds, "test", sid).unwrap();

@@ -45,6 +45,7 @@ fn tiny(steps: u64) -> TrainConfig {
             ..Default::default()
         },
         average: None,
+        interpolate_start: None,
     }
 }
 

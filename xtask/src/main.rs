@@ -19,8 +19,9 @@
 //!   in stages: `assets/lmo/cenet/obj_*/train.json` in `target/train-lmo/`, then
 //!   `finetune.json` from its result in `target/train-lmo-ft/`, then each `stageK.json` there
 //!   is (K = 3, 4, …) from the stage before's result in `target/train-lmo-sK/`; writes each
-//!   model of the last stage (as bf16; the mean of its tail's weights where its config has
-//!   `average`), every stage's logs and curves (`finetune_`, `stageK_`
+//!   model of the last stage (as bf16; its interpolation back to its start where its config
+//!   has `interpolate_start`, else the mean of its tail's weights where it has `average`),
+//!   every stage's logs and curves (`finetune_`, `stageK_`
 //!   prefixes) and the validation metrics into its `assets/lmo/cenet/obj_*` folder; then the
 //!   LM-O detector (`assets/lmo/detector/train.json` in `target/train-lmo-detector/`, then
 //!   each `stageK.json` there is, K = 2, 3, …, in `target/train-lmo-detector-sK/`; the last
@@ -312,9 +313,14 @@ fn train_lmo(extra: &[String]) -> Result<(), String> {
             }
         }
         let out = last.join(format!("obj_{id:06}"));
-        // A last stage that averages its tail's weights (`average`) ships the mean.
-        let averaged = out.join("model_average.safetensors").exists();
-        let (model, validation) = if averaged {
+        // A last stage that interpolates from its start (`interpolate_start`) ships the
+        // interpolation; one that averages its tail's weights (`average`) the mean.
+        let (model, validation) = if out.join("model_interpolated.safetensors").exists() {
+            (
+                "model_interpolated.safetensors",
+                "validation_interpolated.json",
+            )
+        } else if out.join("model_average.safetensors").exists() {
             ("model_average.safetensors", "validation_average.json")
         } else {
             ("model.safetensors", "validation.json")

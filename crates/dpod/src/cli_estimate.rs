@@ -246,7 +246,6 @@ pub fn run(args: &EstimateArgs) -> Result<()> {
     let predictor = nets.predictor(&ctx, &infos)?;
     predictor.check_variant(variant)?;
     let mut pipeline = Pipeline::new(predictor, variant);
-    pipeline.crop_size = pipeline.predictor.crop_size()?;
     pipeline.pnp.threshold = args.pnp_threshold;
     pipeline.pnp.refit = pnp_refit;
     let mut source = match file_detections {

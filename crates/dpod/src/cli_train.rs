@@ -133,6 +133,16 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             v.add_recall
         );
     }
+    if let Some((path, v)) = &s.interpolated {
+        println!(
+            "interpolated from init_weights ({}): mask IoU {:.3}, median correspondence error \
+             {:.1} mm, ADD recall {:.3}",
+            path.display(),
+            v.mask_iou,
+            v.median_corr_err_mm,
+            v.add_recall
+        );
+    }
     println!("model: {}", s.model.display());
     Ok(())
 }

@@ -85,7 +85,6 @@ pub fn run_demo(ctx: &Arc<GpuContext>, cfg: &DemoConfig) -> Result<DemoReport> {
     let predictor = nets.predictor(ctx, &infos)?;
     predictor.check_variant(cfg.variant)?;
     let mut pipeline = Pipeline::new(predictor, cfg.variant);
-    pipeline.crop_size = pipeline.predictor.crop_size()?;
     let icp: Option<BTreeMap<u32, crate::icp_refine::IcpModel>> = cfg.icp.then(|| {
         models
             .iter()

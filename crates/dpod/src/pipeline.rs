@@ -73,6 +73,12 @@ pub trait CorrespondencePredictor {
         image: &ImageInput<'_>,
         crops: &[(Detection, CropTransform)],
     ) -> Result<Vec<Vec<Correspondence>>>;
+
+    /// The crop side the predictor takes for `obj_id`'s detections, where it has its own
+    /// (each CENet has its own input size); `None` leaves it to [`Pipeline::crop_size`].
+    fn crop_size_for(&self, _obj_id: u32) -> Option<usize> {
+        None
+    }
 }
 
 /// A pose estimate for one detection.
@@ -98,6 +104,8 @@ pub struct CropCorrespondences {
 pub struct Pipeline<P> {
     pub predictor: P,
     pub variant: Variant,
+    /// The crop side for detections whose predictor names none
+    /// ([`CorrespondencePredictor::crop_size_for`]).
     pub crop_size: usize,
     pub pnp: PnpRansacOptions,
     pub kabsch: KabschRansacOptions,
@@ -154,7 +162,11 @@ impl<P: CorrespondencePredictor> Pipeline<P> {
         // warning; the image's other detections go on.
         let mut crops = Vec::with_capacity(detections.len());
         for d in detections {
-            match CropTransform::square(&d.bbox, self.crop_size, 1.0) {
+            let size = self
+                .predictor
+                .crop_size_for(d.obj_id)
+                .unwrap_or(self.crop_size);
+            match CropTransform::square(&d.bbox, size, 1.0) {
                 Ok(t) => crops.push((*d, t)),
                 Err(e) => log::warn!(
                     "object {}: detection box {:?} skipped: {e}",
@@ -351,16 +363,6 @@ impl CenetPredictor {
         }
         Ok(())
     }
-
-    /// The crop side the networks take (all must agree).
-    pub fn crop_size(&self) -> Result<usize> {
-        let mut sizes = self.networks.values().map(|(n, _)| n.config().input_size);
-        let first = sizes.next().context("no networks")?;
-        if sizes.any(|s| s != first) {
-            bail!("the networks take different crop sizes");
-        }
-        Ok(first)
-    }
 }
 
 impl Default for CenetPredictor {
@@ -376,6 +378,17 @@ impl CorrespondencePredictor for CenetPredictor {
         crops: &[(Detection, CropTransform)],
     ) -> Result<Vec<Vec<Correspondence>>> {
         let mut out: Vec<Vec<Correspondence>> = vec![Vec::new(); crops.len()];
+        if let Some((d, t)) = crops
+            .iter()
+            .find(|(d, t)| self.crop_size_for(d.obj_id).is_some_and(|s| s != t.size))
+        {
+            bail!(
+                "object {}: a crop of {} px for a network that takes {} px",
+                d.obj_id,
+                t.size,
+                self.crop_size_for(d.obj_id).unwrap_or(0)
+            );
+        }
         let ids: std::collections::BTreeSet<u32> = crops.iter().map(|(d, _)| d.obj_id).collect();
         if let Some(id) = ids.iter().find(|id| !self.networks.contains_key(id)) {
             bail!("no CENet for object {id}");
@@ -429,5 +442,11 @@ impl CorrespondencePredictor for CenetPredictor {
             }
         }
         Ok(out)
+    }
+
+    fn crop_size_for(&self, obj_id: u32) -> Option<usize> {
+        self.networks
+            .get(&obj_id)
+            .map(|(n, _)| n.config().input_size)
     }
 }

@@ -5,3 +5,4 @@
 mod cli_bad_input;
 mod cli_estimate_truth;
 mod cli_synth_train;
+mod pipeline_crop_sizes;

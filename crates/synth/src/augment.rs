@@ -41,10 +41,34 @@ pub struct Photometric {
     /// without it is unchanged; not serialised at 0.
     #[serde(skip_serializing_if = "is_zero")]
     pub camera_blur: f32,
+    /// Rendered, not applied to the image: the light's ambient term is uniform in
+    /// `ambient[0]..ambient[1]` (a flatter shading with a larger ambient share, as under the
+    /// diffuse room light of LM-O's captures, whose models' colours already hold some of the
+    /// capture's shading). Not serialised at its default, and drawn with the same random
+    /// numbers whatever the range, so older configs keep their sample streams.
+    #[serde(skip_serializing_if = "is_default_ambient")]
+    pub ambient: [f64; 2],
+    /// Rendered: the light's diffuse grey level, uniform in `diffuse[0]..diffuse[1]` (as
+    /// `ambient`).
+    #[serde(skip_serializing_if = "is_default_diffuse")]
+    pub diffuse: [f64; 2],
 }
 
 fn is_zero(v: &f32) -> bool {
     *v == 0.0
+}
+
+/// The ambient term's range before it was configurable.
+pub const DEFAULT_AMBIENT: [f64; 2] = [0.15, 0.5];
+/// The diffuse grey level's range before it was configurable.
+pub const DEFAULT_DIFFUSE: [f64; 2] = [0.4, 0.9];
+
+fn is_default_ambient(v: &[f64; 2]) -> bool {
+    *v == DEFAULT_AMBIENT
+}
+
+fn is_default_diffuse(v: &[f64; 2]) -> bool {
+    *v == DEFAULT_DIFFUSE
 }
 
 impl Default for Photometric {
@@ -59,6 +83,8 @@ impl Default for Photometric {
             white_balance: 0.0,
             specular: 0.0,
             camera_blur: 0.0,
+            ambient: DEFAULT_AMBIENT,
+            diffuse: DEFAULT_DIFFUSE,
         }
     }
 }
@@ -75,6 +101,8 @@ impl Photometric {
         white_balance: 0.0,
         specular: 0.0,
         camera_blur: 0.0,
+        ambient: DEFAULT_AMBIENT,
+        diffuse: DEFAULT_DIFFUSE,
     };
 
     /// Every range finite and non-negative, `blur` a probability; the error names the field.
@@ -98,6 +126,13 @@ impl Photometric {
                 "blur must be a probability in [0, 1], not {}",
                 self.blur
             ));
+        }
+        for (name, [lo, hi]) in [("ambient", self.ambient), ("diffuse", self.diffuse)] {
+            if !(lo.is_finite() && hi.is_finite() && 0.0 <= lo && lo < hi && hi <= 2.0) {
+                return Err(format!(
+                    "{name} must be a range [low, high] with 0 <= low < high <= 2, not [{lo}, {hi}]"
+                ));
+            }
         }
         for (name, v) in [
             ("contrast", self.contrast),

@@ -290,21 +290,23 @@ pub(crate) fn check_ranges(
     Ok(())
 }
 
-/// A random light from the camera's side (direction, grey level, ambient term), with a
-/// highlight of strength up to `specular` (see [`Photometric::specular`]; 0 draws nothing).
-pub(crate) fn random_light(rng: &mut impl Rng, specular: f32) -> Light {
+/// A random light from the camera's side (direction, grey level in [`Photometric::diffuse`],
+/// ambient term in [`Photometric::ambient`]), with a highlight of strength up to
+/// [`Photometric::specular`] (0 draws nothing).
+pub(crate) fn random_light(rng: &mut impl Rng, p: &Photometric) -> Light {
+    let range = |r: [f64; 2]| r[0]..r[1];
     let mut light = Light {
         direction: [
             rng.random_range(-0.8..0.8),
             rng.random_range(-0.8..0.8),
             1.0,
         ],
-        color: [rng.random_range(0.4..0.9); 3],
-        ambient: rng.random_range(0.15..0.5),
+        color: [rng.random_range(range(p.diffuse)); 3],
+        ambient: rng.random_range(range(p.ambient)),
         ..Light::default()
     };
-    if specular > 0.0 {
-        light.specular = rng.random_range(0.0..specular as f64);
+    if p.specular > 0.0 {
+        light.specular = rng.random_range(0.0..p.specular as f64);
         light.shininess = 2f64.powf(rng.random_range(2.0..7.0));
     }
     light
@@ -494,7 +496,7 @@ impl CropSampler {
             .expect("a finite box of positive size");
         let (fx, fy, cx, cy) = crop.crop_intrinsics(k.fx, k.fy, k.cx, k.cy);
         let mut view = View::new(Intrinsics { fx, fy, cx, cy }, cfg.size, cfg.size);
-        view.light = random_light(rng, cfg.photometric.specular);
+        view.light = random_light(rng, &cfg.photometric);
         view.instances.push(instance(model, m, &pose));
         if on_table.is_some() {
             view.instances.extend(table_instances);
@@ -786,7 +788,13 @@ mod tests {
     #[test]
     fn random_light_draws_a_highlight_only_when_asked() {
         for seed in 0..50 {
-            let draw = |s: f32| random_light(&mut ChaCha8Rng::seed_from_u64(seed), s);
+            let draw = |s: f32| {
+                let p = Photometric {
+                    specular: s,
+                    ..Photometric::default()
+                };
+                random_light(&mut ChaCha8Rng::seed_from_u64(seed), &p)
+            };
             let plain = draw(0.0);
             assert_eq!(
                 (plain.specular, plain.shininess),
@@ -814,6 +822,61 @@ mod tests {
                 "{}",
                 glossy.shininess
             );
+        }
+    }
+
+    /// `photometric.ambient` and `diffuse` move the light's ambient term and grey level into
+    /// their ranges and change nothing else: the same seed draws the same direction, and the
+    /// random numbers after the light are the same as with the default ranges.
+    #[test]
+    fn the_light_ranges_bound_ambient_and_diffuse_and_keep_the_stream() {
+        let soft = Photometric {
+            ambient: [0.45, 0.8],
+            diffuse: [0.1, 0.35],
+            ..Photometric::default()
+        };
+        assert!(soft.validate().is_ok());
+        let (mut amb, mut dif) = (Vec::new(), Vec::new());
+        for seed in 0..200 {
+            let mut a = ChaCha8Rng::seed_from_u64(seed);
+            let mut b = ChaCha8Rng::seed_from_u64(seed);
+            let plain = random_light(&mut a, &Photometric::default());
+            let flat = random_light(&mut b, &soft);
+            assert_eq!(plain.direction, flat.direction);
+            assert!((0.45..0.8).contains(&flat.ambient), "{}", flat.ambient);
+            assert!((0.1..0.35).contains(&flat.color[0]), "{:?}", flat.color);
+            assert_eq!(flat.color, [flat.color[0]; 3], "a grey light");
+            assert_eq!(
+                a.random::<u64>(),
+                b.random::<u64>(),
+                "the stream after the light"
+            );
+            amb.push(flat.ambient);
+            dif.push(flat.color[0]);
+        }
+        // Spread over the ranges, not stuck at an end.
+        let spread = |v: &[f64]| {
+            v.iter().cloned().fold(f64::MIN, f64::max) - v.iter().cloned().fold(f64::MAX, f64::min)
+        };
+        assert!(spread(&amb) > 0.3 && spread(&dif) > 0.2);
+        for bad in [
+            [0.5, 0.5],
+            [0.6, 0.2],
+            [-0.1, 0.3],
+            [0.1, f64::NAN],
+            [0.1, 2.5],
+        ] {
+            let p = Photometric {
+                ambient: bad,
+                ..Photometric::default()
+            };
+            let e = p.validate().unwrap_err();
+            assert!(e.contains("ambient"), "{e}");
+            let p = Photometric {
+                diffuse: bad,
+                ..Photometric::default()
+            };
+            assert!(p.validate().unwrap_err().contains("diffuse"));
         }
     }
 }

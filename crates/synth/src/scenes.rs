@@ -328,7 +328,7 @@ impl SceneSampler {
         let (k, _, _) = self.render_intrinsics();
         let s = c.supersample;
         let mut view = View::new(k, c.width * s, c.height * s);
-        view.light = random_light(rng, c.photometric.specular);
+        view.light = random_light(rng, &c.photometric);
         let picked: Vec<usize> = if c.repeat_models {
             let count = rng.random_range(1..=c.max_objects);
             (0..count)

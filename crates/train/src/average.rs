@@ -103,10 +103,10 @@ fn add_to_mean(mean: &mut Tensors, w: &Tensors, count: u64) -> Result<(), TrainE
     Ok(())
 }
 
-/// A fresh run's output folder holds no average of an earlier run's: removes `model` (the
-/// averaged weights' file) and `validation_average.json` where they are.
-pub(crate) fn remove_stale_average(out: &Path, model: &str) -> Result<(), TrainError> {
-    for f in [model, "validation_average.json"] {
+/// A fresh run's output folder holds no average (or interpolation) of an earlier run's:
+/// removes `files` (the derived weights and their validation) where they are.
+pub(crate) fn remove_stale(out: &Path, files: &[&str]) -> Result<(), TrainError> {
+    for f in files {
         let p = out.join(f);
         if p.exists() {
             std::fs::remove_file(&p).map_err(|e| TrainError::io(&p, e))?;

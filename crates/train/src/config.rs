@@ -266,8 +266,9 @@ pub struct TrainConfig {
     /// torchvision encoder weights (e.g. the pretrained MobileNetV2 features) to start from.
     #[serde(default)]
     pub pretrained_encoder: Option<PathBuf>,
-    /// A whole CENet (`model.safetensors` of an earlier run, same network config) to start
-    /// from: fine-tuning, or continuing a finished run with a new schedule.
+    /// A whole CENet (`model.safetensors` of an earlier run, same network config except
+    /// perhaps `input_size`) to start from: fine-tuning, continuing a finished run with a new
+    /// schedule, or training it on another crop size.
     #[serde(default)]
     pub init_weights: Option<PathBuf>,
     /// Background photos; procedural backgrounds when absent.
@@ -304,6 +305,15 @@ pub struct TrainConfig {
     /// none; absent from the serialised config too, so older checkpoints still resume).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub average: Option<WeightAverage>,
+    /// WiSE-FT (Wortsman et al. 2022, robust fine-tuning): a in (0, 1]; the run also writes
+    /// `model_interpolated.safetensors`, every tensor (1 − a) · `init_weights` + a · the run's
+    /// weights (the mean of its tail where `average` is set, else its last), validated into
+    /// `validation_interpolated.json`. A stage of synthetic crops that moves the weights away
+    /// from what worked on real images keeps part of the start. Needs `init_weights` (read
+    /// again at the end, so it must still be there after a resume). Absent: none, and absent
+    /// from the serialised config, so older checkpoints still resume.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub interpolate_start: Option<f64>,
 }
 
 /// Averaging of the weights along the tail of a run (stochastic weight averaging, Izmailov et
@@ -390,6 +400,16 @@ impl TrainConfig {
                  holds a trained encoder"
                     .into(),
             );
+        }
+        if let Some(a) = self.interpolate_start {
+            if !(a > 0.0 && a <= 1.0) {
+                return Err(format!("interpolate_start must be in (0, 1], not {a}"));
+            }
+            if self.init_weights.is_none() {
+                return Err(
+                    "interpolate_start needs init_weights (the weights to interpolate from)".into(),
+                );
+            }
         }
         if self.batch_size == 0 {
             return Err("batch_size must be at least 1, not 0".into());
@@ -491,6 +511,7 @@ mod tests {
             checkpoint_every: 10,
             sampler: SamplerConfig::default(),
             average: None,
+            interpolate_start: None,
         }
     }
 
@@ -657,10 +678,24 @@ mod tests {
             serde_json::from_str::<TrainConfig>(&serde_json::to_string(&back).unwrap()).unwrap(),
             back
         );
-        // `specular` and `camera_blur` (added later) are absent at 0: such a run's config, as
-        // its checkpoint holds it, compares equal on `--resume`.
+        // `specular` and `camera_blur` (added later) are absent at 0, the light's `ambient`
+        // and `diffuse` ranges at their defaults: such a run's config, as its checkpoint
+        // holds it, compares equal on `--resume`.
         let again = serde_json::to_string(&back).unwrap();
-        assert!(!again.contains("specular") && !again.contains("camera_blur"));
+        for later in ["specular", "camera_blur", "ambient", "diffuse"] {
+            assert!(!again.contains(later), "{later} in {again}");
+        }
+        let soft = json.replace(
+            r#""sampler":{"#,
+            r#""sampler":{"photometric":{"ambient":[0.45,0.8],"diffuse":[0.1,0.35]},"#,
+        );
+        let s: TrainConfig = serde_json::from_str(&soft).unwrap();
+        assert_eq!(s.sampler.photometric.ambient, [0.45, 0.8]);
+        assert_eq!(s.sampler.photometric.diffuse, [0.1, 0.35]);
+        assert_eq!(
+            serde_json::from_str::<TrainConfig>(&serde_json::to_string(&s).unwrap()).unwrap(),
+            s
+        );
         let blurred = json.replace(
             r#""sampler":{"#,
             r#""sampler":{"photometric":{"camera_blur":2.0},"#,

@@ -1028,7 +1028,10 @@ pub fn train_detector(
         rows.retain(|r| r.step <= step);
         (ck.weights, step, Some(ck.adam), rows, ck.average)
     } else {
-        crate::average::remove_stale_average(&opts.out, "detector_average.safetensors")?;
+        crate::average::remove_stale(
+            &opts.out,
+            &["detector_average.safetensors", "validation_average.json"],
+        )?;
         if let Some(p) = &cfg.init_weights {
             (initial_detector(p, cfg)?, 0, None, Vec::new(), None)
         } else {

@@ -42,7 +42,8 @@ pub use detect::{
 };
 pub use log::{LogRow, TrainLog};
 pub use trainer::{
-    initial_weights, run_models, run_network, run_sampler, train, TrainOptions, TrainSummary,
+    initial_weights, interpolate, run_models, run_network, run_sampler, train, TrainOptions,
+    TrainSummary,
 };
 pub use validate::{validate, ValidationMetrics};
 

@@ -58,6 +58,8 @@ pub struct TrainSummary {
     /// With `average` in the config, at the end of the run: the averaged weights
     /// (`model_average.safetensors`), how many it holds, and their validation.
     pub average: Option<(PathBuf, u64, ValidationMetrics)>,
+    /// With `interpolate_start`: `model_interpolated.safetensors` and its validation.
+    pub interpolated: Option<(PathBuf, ValidationMetrics)>,
 }
 
 /// Runs (or resumes) the training described by `cfg` on `ctx`.
@@ -131,7 +133,15 @@ pub fn train(
         net.set_optimizer_state(a)?;
     }
     if !opts.resume {
-        crate::average::remove_stale_average(&opts.out, "model_average.safetensors")?;
+        crate::average::remove_stale(
+            &opts.out,
+            &[
+                "model_average.safetensors",
+                "validation_average.json",
+                "model_interpolated.safetensors",
+                "validation_interpolated.json",
+            ],
+        )?;
     }
     std::fs::write(opts.out.join("config.json"), &cfg_json)
         .map_err(|e| TrainError::io(&opts.out.join("config.json"), e))?;
@@ -236,6 +246,7 @@ pub fn train(
     }
     let model = opts.out.join("model.safetensors");
     let mut averaged = None;
+    let mut interpolated = None;
     if let Some(w) = final_weights {
         w.save(&model)?;
         if let Some(a) = &average {
@@ -246,6 +257,17 @@ pub fn train(
             let v = opts.out.join("validation_average.json");
             crate::average::write_validation(&v, step, Some(a.count), &m)?;
             averaged = Some((p, a.count, m));
+        }
+        if let Some(alpha) = cfg.interpolate_start {
+            let end = average.as_ref().map_or(&w, |a| &a.mean);
+            let mixed = interpolate(&initial_weights(cfg)?, end, alpha)?;
+            let p = opts.out.join("model_interpolated.safetensors");
+            mixed.save(&p)?;
+            let mut inf = Cenet::new(ctx.clone(), &mixed)?;
+            let m = validate(&mut inf, &val_set, &obj)?;
+            let v = opts.out.join("validation_interpolated.json");
+            crate::average::write_validation(&v, step, None, &m)?;
+            interpolated = Some((p, m));
         }
     }
     let steps_run = step - start;
@@ -262,7 +284,36 @@ pub fn train(
         validation: last_val,
         model,
         average: averaged,
+        interpolated,
     })
+}
+
+/// WiSE-FT's interpolation ([`TrainConfig::interpolate_start`]): every tensor
+/// `(1 − alpha) · start + alpha · end`, computed in f64, of two weights of the same network.
+pub fn interpolate(
+    start: &CenetWeights,
+    end: &CenetWeights,
+    alpha: f64,
+) -> Result<CenetWeights, TrainError> {
+    let names = |w: &CenetWeights| w.tensors.keys().cloned().collect::<Vec<_>>();
+    if start.config != end.config || names(start) != names(end) {
+        return Err(TrainError::Config(
+            "interpolate_start: init_weights and the run's weights are different networks".into(),
+        ));
+    }
+    let mut out = end.clone();
+    for (name, (shape, v)) in out.tensors.iter_mut() {
+        let (s_shape, s) = &start.tensors[name];
+        if s_shape != shape {
+            return Err(TrainError::Config(format!(
+                "interpolate_start: {name} is {s_shape:?} in init_weights, {shape:?} in the run"
+            )));
+        }
+        for (x, &a) in v.iter_mut().zip(s) {
+            *x = ((1.0 - alpha) * a as f64 + alpha * *x as f64) as f32;
+        }
+    }
+    Ok(out)
 }
 
 /// The models of a run: the object first (the sampler's target), then the occluders.
@@ -296,18 +347,46 @@ pub fn run_sampler(
 }
 
 /// The weights a fresh run starts from: `init_weights`, or initialised from the seed, then the
-/// pretrained encoder where the config names one.
+/// pretrained encoder where the config names one. `init_weights` may differ from the config's
+/// network in the crop size alone (a later stage at larger crops, as the paper's 128 × 128,
+/// §3.5): every layer is a convolution, so no tensor depends on it, which is checked.
 pub fn initial_weights(cfg: &TrainConfig) -> Result<CenetWeights, TrainError> {
     let mut w = match &cfg.init_weights {
         Some(p) => {
-            let w = CenetWeights::load(p)?;
+            let mut w = CenetWeights::load(p)?;
             if w.config != cfg.network {
-                return Err(TrainError::Config(format!(
-                    "init_weights {} has network {:?}, the config asks for {:?}",
+                let resized = dpod_cenet::CenetConfig {
+                    input_size: cfg.network.input_size,
+                    ..w.config.clone()
+                };
+                let mismatch = || {
+                    TrainError::Config(format!(
+                        "init_weights {} has network {:?}, the config asks for {:?}",
+                        p.display(),
+                        w.config,
+                        cfg.network
+                    ))
+                };
+                if resized != cfg.network {
+                    return Err(mismatch());
+                }
+                let fresh = CenetWeights::init(&cfg.network, 0, InitMode::Kaiming)?;
+                let shapes = |w: &CenetWeights| {
+                    w.tensors
+                        .iter()
+                        .map(|(k, (s, _))| (k.clone(), s.clone()))
+                        .collect::<Vec<_>>()
+                };
+                if shapes(&fresh) != shapes(&w) {
+                    return Err(mismatch());
+                }
+                eprintln!(
+                    "init_weights {}: {} px crops, trained on from {} px",
                     p.display(),
-                    w.config,
-                    cfg.network
-                )));
+                    cfg.network.input_size,
+                    w.config.input_size
+                );
+                w.config = resized;
             }
             w
         }

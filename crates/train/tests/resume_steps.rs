@@ -3,12 +3,14 @@
 //! unbroken run of that length; fewer steps than the checkpoint's, or any other change of the
 //! config, are refused. With weight averaging (`average`), `model_average.safetensors` is the
 //! mean of the weights after the averaged steps, and a killed and resumed run writes the same
-//! mean, bit for bit, as an unbroken one.
+//! mean, bit for bit, as an unbroken one. With `interpolate_start` the run also writes the
+//! interpolation between its start and its mean; `init_weights` may come from another crop size.
 use std::path::{Path, PathBuf};
 
 use dpod_cenet::{CenetConfig, CenetWeights, EncoderKind};
 use dpod_train::{
-    checkpoint_step, train, Checkpoint, SamplerConfig, TrainConfig, TrainOptions, WeightAverage,
+    checkpoint_step, initial_weights, train, Checkpoint, SamplerConfig, TrainConfig, TrainOptions,
+    WeightAverage,
 };
 
 fn tiny(steps: u64) -> TrainConfig {
@@ -46,6 +48,7 @@ fn tiny(steps: u64) -> TrainConfig {
             ..Default::default()
         },
         average: None,
+        interpolate_start: None,
     }
 }
 
@@ -176,4 +179,111 @@ fn the_average_is_the_mean_of_the_tail_and_survives_a_resume() {
     );
     let _ = std::fs::remove_dir_all(&broken);
     let _ = std::fs::remove_dir_all(&whole);
+}
+
+/// `interpolate_start` (WiSE-FT): `model_interpolated.safetensors` is, tensor by tensor,
+/// (1 − a) · `init_weights` + a · the run's mean, computed in f64 from the files; it is
+/// validated, and a later fresh run in the same folder without it leaves no stale copy.
+#[test]
+fn the_interpolation_lies_between_the_start_and_the_mean() {
+    let ctx = dpod_gpu::GpuContext::shared().expect("a GPU adapter (lavapipe in CI)");
+    let run = out_dir("interp");
+    std::fs::create_dir_all(&run).unwrap();
+    let mut cfg = tiny(4);
+    let start_path = run.join("start.safetensors");
+    CenetWeights::init(&cfg.network, 41, dpod_cenet::InitMode::Kaiming)
+        .unwrap()
+        .save(&start_path)
+        .unwrap();
+    cfg.init_weights = Some(start_path.clone());
+    cfg.average = Some(WeightAverage { from: 2, every: 1 });
+    cfg.interpolate_start = Some(0.25);
+    let out = run.join("out");
+    let s = train(ctx.clone(), &cfg, &opts(&out, false)).unwrap();
+    let (path, v) = s.interpolated.expect("the run's interpolation");
+    assert!(v.mask_iou.is_finite(), "the interpolation is validated");
+    assert!(out.join("validation_interpolated.json").exists());
+    let start = CenetWeights::load(&start_path).unwrap();
+    let mean = CenetWeights::load(out.join("model_average.safetensors")).unwrap();
+    let mixed = CenetWeights::load(&path).unwrap();
+    assert_eq!(mixed.config, mean.config);
+    let mut moved = 0usize;
+    for (name, (shape, m)) in &mixed.tensors {
+        let (s_shape, s) = &start.tensors[name];
+        let (_, e) = &mean.tensors[name];
+        assert_eq!(shape, s_shape);
+        for i in 0..m.len() {
+            let want = (0.75 * s[i] as f64 + 0.25 * e[i] as f64) as f32;
+            assert_eq!(m[i], want, "{name}[{i}]");
+            moved += usize::from(s[i] != e[i]);
+        }
+    }
+    assert!(
+        moved > 1000,
+        "only {moved} weights moved: the test would not tell"
+    );
+
+    // Refused: a weight outside (0, 1], or no init_weights to start from.
+    for bad in [0.0, -0.5, 1.5, f64::NAN] {
+        let mut c = cfg.clone();
+        c.interpolate_start = Some(bad);
+        assert!(c.validate().unwrap_err().contains("interpolate_start"));
+    }
+    let mut c = cfg.clone();
+    c.init_weights = None;
+    assert!(c.validate().unwrap_err().contains("init_weights"));
+
+    // A fresh run without it removes the earlier run's interpolation.
+    let mut plain = cfg.clone();
+    plain.interpolate_start = None;
+    let s = train(ctx, &plain, &opts(&out, false)).unwrap();
+    assert!(s.interpolated.is_none());
+    assert!(!out.join("model_interpolated.safetensors").exists());
+    assert!(!out.join("validation_interpolated.json").exists());
+    let _ = std::fs::remove_dir_all(&run);
+}
+
+/// `init_weights` at another crop size: a stage may train a network on larger crops than the
+/// stage before (the paper's 128 × 128, §3.5). The weights carry over unchanged, the network
+/// takes the config's crop size, and a run trains from them; any other difference of the
+/// network is still refused.
+#[test]
+fn a_stage_trains_on_larger_crops_from_the_weights_of_smaller_ones() {
+    let dir = out_dir("crop-size");
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut cfg = tiny(2);
+    let w32 = CenetWeights::init(&cfg.network, 17, dpod_cenet::InitMode::Kaiming).unwrap();
+    assert_eq!(w32.config.input_size, 32);
+    let path = dir.join("w32.safetensors");
+    w32.save(&path).unwrap();
+    cfg.network.input_size = 64;
+    cfg.init_weights = Some(path.clone());
+
+    let w = initial_weights(&cfg).unwrap();
+    assert_eq!(
+        w.config, cfg.network,
+        "the network takes the config's crop size"
+    );
+    assert_eq!(
+        w.tensors, w32.tensors,
+        "every tensor carried over unchanged"
+    );
+
+    // Any other change of the network is refused, naming the file.
+    let mut other = cfg.clone();
+    other.network.bins = 8;
+    let err = initial_weights(&other).unwrap_err().to_string();
+    assert!(err.contains("w32.safetensors"), "{err}");
+
+    let ctx = dpod_gpu::GpuContext::shared().expect("a GPU adapter (lavapipe in CI)");
+    let out = dir.join("run");
+    let s = train(ctx, &cfg, &opts(&out, false)).unwrap();
+    assert_eq!(s.step, 2);
+    let trained = CenetWeights::load(out.join("model.safetensors")).unwrap();
+    assert_eq!(trained.config.input_size, 64);
+    assert_ne!(
+        trained.tensors, w32.tensors,
+        "the run trained the carried weights"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
 }
