@@ -38,7 +38,10 @@
 //! run (the machine's speed varies by up to 3x between days). With the ape's stage 4, the duck's
 //! stage 5 and the eggbox's stage 8 (2026-12-25, morning): 0.3329 -> 0.3397 (AR_MSSD 0.1729 ->
 //! 0.1816, AR_MSPD 0.4929 -> 0.4978; the can 0.275 -> 0.313, the ape 0.457 -> 0.466, the duck
-//! 0.329 -> 0.327, the eggbox level); 332 s alone.
+//! 0.329 -> 0.327, the eggbox level); 332 s alone. With the can's stage 6 and the driller's
+//! stage 5 (interpolated back to their start, 2026-12-25): 0.3353 -> 0.3466 (AR_MSSD 0.1767 ->
+//! 0.1934, AR_MSPD 0.4940 -> 0.4997; the can 0.285 -> 0.355, the driller level, the duck 0.329
+//! -> 0.327); 328 s beside a CENet evaluation.
 use std::collections::BTreeSet;
 use std::path::PathBuf;
 

@@ -348,8 +348,9 @@ pub fn run_sampler(
 
 /// The weights a fresh run starts from: `init_weights`, or initialised from the seed, then the
 /// pretrained encoder where the config names one. `init_weights` may differ from the config's
-/// network in the crop size alone (a later stage at larger crops, as the paper's 128 × 128,
-/// §3.5): every layer is a convolution, so no tensor depends on it, which is checked.
+/// network in the crop size alone (a later stage at larger crops, as the paper's 128 × 128 of
+/// its implementation details): every layer is a convolution, so no tensor depends on it,
+/// which is checked.
 pub fn initial_weights(cfg: &TrainConfig) -> Result<CenetWeights, TrainError> {
     let mut w = match &cfg.init_weights {
         Some(p) => {

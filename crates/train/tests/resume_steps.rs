@@ -244,9 +244,9 @@ fn the_interpolation_lies_between_the_start_and_the_mean() {
 }
 
 /// `init_weights` at another crop size: a stage may train a network on larger crops than the
-/// stage before (the paper's 128 × 128, §3.5). The weights carry over unchanged, the network
-/// takes the config's crop size, and a run trains from them; any other difference of the
-/// network is still refused.
+/// stage before (the paper's 128 × 128 of its implementation details). The weights carry over
+/// unchanged, the network takes the config's crop size, and a run trains from them; any other
+/// difference of the network is still refused.
 #[test]
 fn a_stage_trains_on_larger_crops_from_the_weights_of_smaller_ones() {
     let dir = out_dir("crop-size");
