@@ -378,15 +378,15 @@ impl CorrespondencePredictor for CenetPredictor {
         crops: &[(Detection, CropTransform)],
     ) -> Result<Vec<Vec<Correspondence>>> {
         let mut out: Vec<Vec<Correspondence>> = vec![Vec::new(); crops.len()];
-        if let Some((d, t)) = crops
-            .iter()
-            .find(|(d, t)| self.crop_size_for(d.obj_id).is_some_and(|s| s != t.size))
-        {
+        if let Some((d, t, s)) = crops.iter().find_map(|(d, t)| {
+            self.crop_size_for(d.obj_id)
+                .filter(|&s| s != t.size)
+                .map(|s| (d, t, s))
+        }) {
             bail!(
-                "object {}: a crop of {} px for a network that takes {} px",
+                "object {}: a crop of {} px for a network that takes {s} px",
                 d.obj_id,
-                t.size,
-                self.crop_size_for(d.obj_id).unwrap_or(0)
+                t.size
             );
         }
         let ids: std::collections::BTreeSet<u32> = crops.iter().map(|(d, _)| d.obj_id).collect();

@@ -78,26 +78,54 @@ pub type Tensors = BTreeMap<String, (Vec<usize>, Vec<f32>)>;
 /// on the tensors added and their order (a resumed run's mean is an unbroken run's, bit for
 /// bit).
 fn add_to_mean(mean: &mut Tensors, w: &Tensors, count: u64) -> Result<(), TrainError> {
-    if w.len() != mean.len() {
+    let n = count as f64;
+    combine(mean, w, "weight averaging", |m, x| m + (x - m) / n)
+}
+
+/// WiSE-FT's interpolation ([`crate::TrainConfig::interpolate_start`]): every tensor
+/// `(1 − alpha) · start + alpha · end`, in f64 and rounded once to f32, of two weights of one
+/// network.
+pub fn interpolate<W: AveragedWeights>(start: &W, end: &W, alpha: f64) -> Result<W, TrainError> {
+    const WHAT: &str = "interpolate_start";
+    if !start.same_network(end) {
         return Err(TrainError::Config(format!(
-            "weight averaging: {} tensors added to a mean of {}",
-            w.len(),
-            mean.len()
+            "{WHAT}: init_weights and the run's weights are different networks"
         )));
     }
-    let n = count as f64;
-    for (name, (shape, m)) in mean.iter_mut() {
-        let (s, d) = w.get(name).ok_or_else(|| {
-            TrainError::Config(format!("weight averaging: no tensor {name:?} to add"))
-        })?;
+    let mut out = end.clone();
+    combine(out.tensors_mut(), start.tensors(), WHAT, |e, s| {
+        (1.0 - alpha) * s + alpha * e
+    })?;
+    Ok(out)
+}
+
+/// `into[i] = f(into[i], other[i])` for every element of every tensor, in f64 and rounded once
+/// to f32; the two must hold the same tensors with the same shapes (the error starts with
+/// `what`).
+fn combine(
+    into: &mut Tensors,
+    other: &Tensors,
+    what: &str,
+    f: impl Fn(f64, f64) -> f64,
+) -> Result<(), TrainError> {
+    if other.len() != into.len() {
+        return Err(TrainError::Config(format!(
+            "{what}: {} tensors against {}",
+            other.len(),
+            into.len()
+        )));
+    }
+    for (name, (shape, m)) in into.iter_mut() {
+        let (s, d) = other
+            .get(name)
+            .ok_or_else(|| TrainError::Config(format!("{what}: no tensor {name:?}")))?;
         if s != shape {
             return Err(TrainError::Config(format!(
-                "weight averaging: tensor {name:?} has shape {s:?}, the mean {shape:?}"
+                "{what}: tensor {name:?} has shape {s:?} against {shape:?}"
             )));
         }
         for (m, &x) in m.iter_mut().zip(d) {
-            let m64 = *m as f64;
-            *m = (m64 + (x as f64 - m64) / n) as f32;
+            *m = f(*m as f64, x as f64) as f32;
         }
     }
     Ok(())

@@ -29,7 +29,7 @@ mod log;
 mod trainer;
 mod validate;
 
-pub use average::{AveragedWeights, Tensors, WeightMean};
+pub use average::{interpolate, AveragedWeights, Tensors, WeightMean};
 pub use checkpoint::{checkpoint_step, Checkpoint};
 pub use config::{
     CameraConfig, CropTableConfig, FramingConfig, RotationConfig, SamplerConfig, TrainConfig,
@@ -42,8 +42,7 @@ pub use detect::{
 };
 pub use log::{LogRow, TrainLog};
 pub use trainer::{
-    initial_weights, interpolate, run_models, run_network, run_sampler, train, TrainOptions,
-    TrainSummary,
+    initial_weights, run_models, run_network, run_sampler, train, TrainOptions, TrainSummary,
 };
 pub use validate::{validate, ValidationMetrics};
 

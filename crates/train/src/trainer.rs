@@ -260,7 +260,7 @@ pub fn train(
         }
         if let Some(alpha) = cfg.interpolate_start {
             let end = average.as_ref().map_or(&w, |a| &a.mean);
-            let mixed = interpolate(&initial_weights(cfg)?, end, alpha)?;
+            let mixed = crate::average::interpolate(&initial_weights(cfg)?, end, alpha)?;
             let p = opts.out.join("model_interpolated.safetensors");
             mixed.save(&p)?;
             let mut inf = Cenet::new(ctx.clone(), &mixed)?;
@@ -286,34 +286,6 @@ pub fn train(
         average: averaged,
         interpolated,
     })
-}
-
-/// WiSE-FT's interpolation ([`TrainConfig::interpolate_start`]): every tensor
-/// `(1 − alpha) · start + alpha · end`, computed in f64, of two weights of the same network.
-pub fn interpolate(
-    start: &CenetWeights,
-    end: &CenetWeights,
-    alpha: f64,
-) -> Result<CenetWeights, TrainError> {
-    let names = |w: &CenetWeights| w.tensors.keys().cloned().collect::<Vec<_>>();
-    if start.config != end.config || names(start) != names(end) {
-        return Err(TrainError::Config(
-            "interpolate_start: init_weights and the run's weights are different networks".into(),
-        ));
-    }
-    let mut out = end.clone();
-    for (name, (shape, v)) in out.tensors.iter_mut() {
-        let (s_shape, s) = &start.tensors[name];
-        if s_shape != shape {
-            return Err(TrainError::Config(format!(
-                "interpolate_start: {name} is {s_shape:?} in init_weights, {shape:?} in the run"
-            )));
-        }
-        for (x, &a) in v.iter_mut().zip(s) {
-            *x = ((1.0 - alpha) * a as f64 + alpha * *x as f64) as f32;
-        }
-    }
-    Ok(out)
 }
 
 /// The models of a run: the object first (the sampler's target), then the occluders.
@@ -360,34 +332,23 @@ pub fn initial_weights(cfg: &TrainConfig) -> Result<CenetWeights, TrainError> {
                     input_size: cfg.network.input_size,
                     ..w.config.clone()
                 };
-                let mismatch = || {
-                    TrainError::Config(format!(
+                if resized != cfg.network {
+                    return Err(TrainError::Config(format!(
                         "init_weights {} has network {:?}, the config asks for {:?}",
                         p.display(),
                         w.config,
                         cfg.network
-                    ))
-                };
-                if resized != cfg.network {
-                    return Err(mismatch());
+                    )));
                 }
-                let fresh = CenetWeights::init(&cfg.network, 0, InitMode::Kaiming)?;
-                let shapes = |w: &CenetWeights| {
-                    w.tensors
-                        .iter()
-                        .map(|(k, (s, _))| (k.clone(), s.clone()))
-                        .collect::<Vec<_>>()
-                };
-                if shapes(&fresh) != shapes(&w) {
-                    return Err(mismatch());
-                }
+                // Read again as the config's network: the file must hold exactly its tensors.
+                let carried = CenetWeights::load_with_config(p, &cfg.network)?;
                 eprintln!(
                     "init_weights {}: {} px crops, trained on from {} px",
                     p.display(),
                     cfg.network.input_size,
                     w.config.input_size
                 );
-                w.config = resized;
+                w = carried;
             }
             w
         }
