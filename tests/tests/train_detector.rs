@@ -2,7 +2,8 @@
 //! object: the loss falls, and on a fixed synthetic validation set the detector finds the
 //! object (recall at IoU 0.5 above a stated floor); a run killed after a checkpoint and
 //! resumed ends with the same weights, bit for bit, as an unbroken run, and with the same
-//! mean of its tail's weights (`average`), which is their mean; a run on the
+//! mean of its tail's weights (`average`), which is their mean; the interpolation back to
+//! `init_weights` (`interpolate_start`) is, tensor by tensor, WiSE-FT's mix; a run on the
 //! ImageNet-pretrained MobileNetV2 backbone starts from those weights and keeps its frozen
 //! blocks as they were.
 use std::path::{Path, PathBuf};
@@ -54,6 +55,7 @@ fn tiny(steps: u64) -> DetectTrainConfig {
         pretrained_encoder: None,
         frozen: vec![],
         average: None,
+        interpolate_start: None,
     }
 }
 
@@ -277,6 +279,74 @@ fn a_run_from_init_weights_starts_from_that_detector() {
     );
     let _ = std::fs::remove_dir_all(&first);
     let _ = std::fs::remove_dir_all(&second);
+}
+
+/// `interpolate_start` (WiSE-FT) for the detector: `detector_interpolated.safetensors` is,
+/// tensor by tensor, (1 − a) · `init_weights` + a · the run's mean, computed in f64 from the
+/// files, with the start's config (anchors included); it is validated, a later fresh run in
+/// the same folder without it leaves no stale copy, and bad weights are refused.
+#[test]
+fn the_detector_interpolation_lies_between_the_start_and_the_mean() {
+    let mut first = tiny(2);
+    first.validation_samples = 4;
+    first.anchor_images = 16;
+    let stage1 = out_dir("interp-start");
+    train_detector(gpu(), &first, &opts(&stage1, false, None)).unwrap();
+    let start_path = stage1.join("detector.safetensors");
+
+    let mut cfg = tiny(4);
+    cfg.validation_samples = 4;
+    cfg.anchor_images = 16;
+    cfg.seed = 9;
+    cfg.init_weights = Some(start_path.clone());
+    cfg.average = Some(WeightAverage { from: 2, every: 1 });
+    cfg.interpolate_start = Some(0.25);
+    let out = out_dir("interp");
+    let s = train_detector(gpu(), &cfg, &opts(&out, false, None)).unwrap();
+    let (path, v) = s.interpolated.expect("the run's interpolation");
+    assert!(v.objects > 0, "the interpolation is validated: {v:?}");
+    assert!(out.join("validation_interpolated.json").exists());
+    let start = dpod_detect::DetectorWeights::load(&start_path).unwrap();
+    let mean =
+        dpod_detect::DetectorWeights::load(&out.join("detector_average.safetensors")).unwrap();
+    let mixed = dpod_detect::DetectorWeights::load(&path).unwrap();
+    assert_eq!(mixed.config, start.config, "objects, network and anchors");
+    assert_eq!(mixed.tensors.len(), start.tensors.len());
+    let mut moved = 0usize;
+    for (name, (shape, m)) in &mixed.tensors {
+        let (s_shape, s) = &start.tensors[name];
+        let (_, e) = &mean.tensors[name];
+        assert_eq!(shape, s_shape, "{name}");
+        for i in 0..m.len() {
+            let want = (0.75 * s[i] as f64 + 0.25 * e[i] as f64) as f32;
+            assert_eq!(m[i], want, "{name}[{i}]");
+            moved += usize::from(s[i] != e[i]);
+        }
+    }
+    assert!(
+        moved > 1000,
+        "only {moved} weights moved: the test would not tell"
+    );
+
+    // A fresh run in the same folder without interpolate_start leaves no stale copy.
+    let mut plain = cfg.clone();
+    plain.interpolate_start = None;
+    let s = train_detector(gpu(), &plain, &opts(&out, false, Some(1))).unwrap();
+    assert!(s.interpolated.is_none());
+    assert!(!out.join("detector_interpolated.safetensors").exists());
+    assert!(!out.join("validation_interpolated.json").exists());
+
+    // Refused: a weight outside (0, 1], or no init_weights to start from.
+    for bad in [0.0, -0.5, 1.5, f64::NAN] {
+        let mut c = cfg.clone();
+        c.interpolate_start = Some(bad);
+        assert!(c.validate().unwrap_err().contains("interpolate_start"));
+    }
+    let mut c = cfg.clone();
+    c.init_weights = None;
+    assert!(c.validate().unwrap_err().contains("init_weights"));
+    let _ = std::fs::remove_dir_all(&stage1);
+    let _ = std::fs::remove_dir_all(&out);
 }
 
 #[test]

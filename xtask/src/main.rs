@@ -25,7 +25,8 @@
 //!   prefixes) and the validation metrics into its `assets/lmo/cenet/obj_*` folder; then the
 //!   LM-O detector (`assets/lmo/detector/train.json` in `target/train-lmo-detector/`, then
 //!   each `stageK.json` there is, K = 2, 3, …, in `target/train-lmo-detector-sK/`; the last
-//!   stage's weights (the mean of its tail's where its config has `average`) and validation
+//!   stage's weights (its interpolation back to its start where its config has
+//!   `interpolate_start`, else the mean of its tail's where it has `average`) and validation
 //!   metrics, every stage's log and curves into `assets/lmo/detector/`). Extra arguments go to
 //!   every `dpod train` run.
 use std::path::{Path, PathBuf};
@@ -205,7 +206,8 @@ fn train_demo(extra: &[String]) -> Result<(), String> {
 /// Trains the detector of `dest/train.json` into `out` (`dpod train --task detect`, run by
 /// `dpod`, with `extra` arguments), then each `dest/stageK.json` (K = 2, 3, …, while they
 /// exist; each names the stage before's `detector.safetensors` as its `init_weights`) into
-/// `out-sK`, and copies the last stage's weights (the mean of its tail's where it averages)
+/// `out-sK`, and copies the last stage's weights (its interpolation back to its start where it
+/// interpolates, else the mean of its tail's where it averages)
 /// and validation metrics and every stage's log and curves (`stageK_` prefixes) into `dest`.
 fn train_detector_into(
     dpod: fn(&[&str]) -> Command,
@@ -240,8 +242,14 @@ fn train_detector_into(
         }
     }
     let last = Path::new(&stages.last().expect("stage 1 at least").1);
-    // A last stage that averages its tail's weights (`average`) ships the mean.
-    let (model, validation) = if last.join("detector_average.safetensors").exists() {
+    // A last stage that interpolates from its start (`interpolate_start`) ships the
+    // interpolation; one that averages its tail's weights (`average`) the mean.
+    let (model, validation) = if last.join("detector_interpolated.safetensors").exists() {
+        (
+            "detector_interpolated.safetensors",
+            "validation_interpolated.json",
+        )
+    } else if last.join("detector_average.safetensors").exists() {
         ("detector_average.safetensors", "validation_average.json")
     } else {
         ("detector.safetensors", "validation.json")

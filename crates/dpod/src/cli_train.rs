@@ -198,6 +198,16 @@ fn run_detect(args: &TrainArgs) -> Result<()> {
             v.precision
         );
     }
+    if let Some((path, v)) = &s.interpolated {
+        println!(
+            "interpolated from init_weights ({}): recall@0.5 {:.3}, mean IoU {:.3}, precision \
+             {:.3}",
+            path.display(),
+            v.recall,
+            v.mean_iou,
+            v.precision
+        );
+    }
     println!("detector: {}", s.model.display());
     Ok(())
 }

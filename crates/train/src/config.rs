@@ -218,6 +218,21 @@ pub(crate) fn check_distance(name: &str, d: [f64; 2]) -> Result<(), String> {
     Ok(())
 }
 
+/// `interpolate_start`: in (0, 1], and only with `init_weights` to interpolate from.
+pub(crate) fn check_interpolation(alpha: Option<f64>, has_init: bool) -> Result<(), String> {
+    if let Some(a) = alpha {
+        if !(a > 0.0 && a <= 1.0) {
+            return Err(format!("interpolate_start must be in (0, 1], not {a}"));
+        }
+        if !has_init {
+            return Err(
+                "interpolate_start needs init_weights (the weights to interpolate from)".into(),
+            );
+        }
+    }
+    Ok(())
+}
+
 /// The learning-rate schedule and weight decay: `lr_gamma` positive and finite, milestones
 /// ascending, `weight_decay` finite and >= 0.
 pub(crate) fn check_schedule(gamma: f64, milestones: &[u64], decay: f64) -> Result<(), String> {
@@ -401,16 +416,7 @@ impl TrainConfig {
                     .into(),
             );
         }
-        if let Some(a) = self.interpolate_start {
-            if !(a > 0.0 && a <= 1.0) {
-                return Err(format!("interpolate_start must be in (0, 1], not {a}"));
-            }
-            if self.init_weights.is_none() {
-                return Err(
-                    "interpolate_start needs init_weights (the weights to interpolate from)".into(),
-                );
-            }
-        }
+        check_interpolation(self.interpolate_start, self.init_weights.is_some())?;
         if self.batch_size == 0 {
             return Err("batch_size must be at least 1, not 0".into());
         }

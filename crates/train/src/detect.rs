@@ -427,6 +427,14 @@ pub struct DetectTrainConfig {
     /// serialised config too, so older checkpoints still resume).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub average: Option<WeightAverage>,
+    /// WiSE-FT, as a CENet run's [`crate::TrainConfig::interpolate_start`]: a in (0, 1]; the
+    /// run also writes `detector_interpolated.safetensors`, every tensor (1 − a) ·
+    /// `init_weights` + a · the run's weights (the mean of its tail where `average` is set,
+    /// else its last), validated into
+    /// `validation_interpolated.json`. Needs `init_weights` (read again at the end). Absent:
+    /// none, and absent from the serialised config, so older checkpoints still resume.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub interpolate_start: Option<f64>,
 }
 
 /// `p` relative to `dir` unless absolute.
@@ -483,6 +491,7 @@ impl DetectTrainConfig {
         if let Some(a) = &self.average {
             a.check(self.steps)?;
         }
+        crate::config::check_interpolation(self.interpolate_start, self.init_weights.is_some())?;
         if self.anchor_images == 0 {
             return Err("anchor_images must be positive".into());
         }
@@ -604,6 +613,8 @@ pub struct DetectSummary {
     /// With `average` in the config, at the end of the run: the averaged weights
     /// (`detector_average.safetensors`), how many it holds, and their validation.
     pub average: Option<(PathBuf, u64, DetectionMetrics)>,
+    /// With `interpolate_start`: `detector_interpolated.safetensors` and its validation.
+    pub interpolated: Option<(PathBuf, DetectionMetrics)>,
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -1030,7 +1041,12 @@ pub fn train_detector(
     } else {
         crate::average::remove_stale(
             &opts.out,
-            &["detector_average.safetensors", "validation_average.json"],
+            &[
+                "detector_average.safetensors",
+                "validation_average.json",
+                "detector_interpolated.safetensors",
+                "validation_interpolated.json",
+            ],
         )?;
         if let Some(p) = &cfg.init_weights {
             (initial_detector(p, cfg)?, 0, None, Vec::new(), None)
@@ -1137,6 +1153,7 @@ pub fn train_detector(
     }
     let model = opts.out.join("detector.safetensors");
     let mut averaged = None;
+    let mut interpolated = None;
     if step == cfg.steps {
         let w = match final_weights {
             Some(w) => w,
@@ -1152,6 +1169,17 @@ pub fn train_detector(
             crate::average::write_validation(&v, step, Some(a.count), &m)?;
             averaged = Some((p, a.count, m));
         }
+        if let (Some(alpha), Some(init)) = (cfg.interpolate_start, &cfg.init_weights) {
+            let end = average.as_ref().map_or(&w, |a| &a.mean);
+            let mixed = crate::average::interpolate(&initial_detector(init, cfg)?, end, alpha)?;
+            let p = opts.out.join("detector_interpolated.safetensors");
+            mixed.save(&p).map_err(detect_err)?;
+            let mut det = Detector::new(ctx.clone(), &mixed).map_err(detect_err)?;
+            let m = validate_detector(&mut det, &val_set, per_class)?;
+            let v = opts.out.join("validation_interpolated.json");
+            crate::average::write_validation(&v, step, None, &m)?;
+            interpolated = Some((p, m));
+        }
     }
     let steps_run = step - start;
     let k = (rows.len() / 5).clamp(1, 20);
@@ -1165,6 +1193,7 @@ pub fn train_detector(
         validation: last_val,
         model,
         average: averaged,
+        interpolated,
     })
 }
 
@@ -1199,6 +1228,7 @@ mod tests {
             pretrained_encoder: None,
             frozen: vec![],
             average: None,
+            interpolate_start: None,
         }
     }
 
@@ -1255,13 +1285,18 @@ mod tests {
         assert!(err.contains("exclude"), "{err}");
     }
 
-    /// `average` (added later) is absent from an earlier run's config and from the serialised
-    /// default, parses where given, and a grid that averages nothing is refused.
+    /// `average` and `interpolate_start` (added later) are absent from an earlier run's config
+    /// and from the serialised default, parse where given, and a grid that averages nothing is
+    /// refused.
     #[test]
     fn weight_averaging_parses_is_not_written_by_default_and_is_checked() {
         let mut c = config();
         let json = serde_json::to_string(&c).unwrap();
         assert!(!json.contains("average"), "{json}");
+        assert!(!json.contains("interpolate_start"), "{json}");
+        let mixed = json.replace(r#""steps":10,"#, r#""steps":10,"interpolate_start":0.5,"#);
+        let back: DetectTrainConfig = serde_json::from_str(&mixed).unwrap();
+        assert_eq!(back.interpolate_start, Some(0.5));
         let given = json.replace(
             r#""steps":10,"#,
             r#""steps":10,"average":{"from":6,"every":2},"#,
