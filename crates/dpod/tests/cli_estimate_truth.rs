@@ -6,28 +6,6 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-fn data_dir() -> Option<PathBuf> {
-    let dir = std::env::var_os("DPOD_DATA")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/data"))
-        });
-    if dir.join("DATA.md").exists() {
-        return Some(dir);
-    }
-    assert_ne!(
-        std::env::var("DPOD_REQUIRE_DATA").as_deref(),
-        Ok("1"),
-        "DPOD_REQUIRE_DATA=1 but the data folder {} is missing",
-        dir.display()
-    );
-    eprintln!(
-        "SKIPPED (no data): {} not found; set DPOD_DATA",
-        dir.display()
-    );
-    None
-}
-
 fn s(p: &Path) -> &str {
     p.to_str().expect("UTF-8 path")
 }
@@ -66,7 +44,9 @@ fn correspondence_rows(lmo: &Path, dir: &Path, name: &str, networks: &Path, dets
 
 #[test]
 fn crop_figures_do_not_depend_on_which_networks_run() {
-    let Some(data) = data_dir() else { return };
+    let Some(data) = crate::data_dir() else {
+        return;
+    };
     let lmo = data.join("lmo");
     let root = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../.."));
     let dir = std::env::temp_dir().join(format!("dpod-estimate-truth-{}", std::process::id()));

@@ -3,7 +3,8 @@
 //! `eval_calc_scores.py`) computes them. The crate mirrors bop_toolkit's separation:
 //! [`errors`] (per (estimate, ground truth) pair, computed once), [`matching`], [`scores`],
 //! [`results_csv`] (BOP results files), [`report`] (table and JSON) and [`correspondence`]
-//! (the paper's correspondence error, aggregated from per-instance values).
+//! (the paper's correspondence error, aggregated from per-instance values); [`compare`] pairs
+//! two evaluations of the same targets (the AR difference and its bootstrap interval).
 //!
 //! Flow of [`evaluate`], following `eval_calc_errors.py` / `eval_calc_scores.py`:
 //! 1. Targets (`test_targets_bop19.json`) by scene, image and object. Estimates of other
@@ -21,6 +22,7 @@
 //! VSD needs the image's depth: images without a depth file are evaluated for MSSD, MSPD and
 //! ADD(-S) only. `AR_VSD` is then computed over the targets of the images with depth, and the
 //! headline AR is labelled accordingly (see [`report::EvalReport`]).
+pub mod compare;
 pub mod config;
 pub mod correspondence;
 pub mod errors;

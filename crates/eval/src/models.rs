@@ -31,6 +31,11 @@ pub struct EvalModels {
 }
 
 impl EvalModels {
+    /// Each model's diameter (mm), by object id.
+    pub fn diameters(&self) -> BTreeMap<u32, f64> {
+        self.models.iter().map(|(k, m)| (*k, m.diameter)).collect()
+    }
+
     /// `models_eval/` when the dataset has it, else `models/`.
     pub fn models_dir(ds: &BopDataset) -> PathBuf {
         let eval = ds.root().join("models_eval");

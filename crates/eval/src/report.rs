@@ -74,6 +74,10 @@ pub struct EvalReport {
     /// The paper's correspondence error, when per-instance values were given
     /// (see [`crate::correspondence`]).
     pub correspondence_error: Option<crate::correspondence::CorrSummary>,
+    /// Against a baseline's results on the same targets, when one was given
+    /// (see [`crate::compare`]).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub comparison: Option<crate::compare::Comparison>,
     pub config: EvalConfig,
 }
 
@@ -84,11 +88,7 @@ pub fn build_report(
     cfg: &EvalConfig,
     estimates_read: usize,
 ) -> EvalReport {
-    let diameters: BTreeMap<u32, f64> = models
-        .models
-        .iter()
-        .map(|(k, m)| (*k, m.diameter))
-        .collect();
+    let diameters = models.diameters();
     let vsd_kinds: Vec<ErrorKind> = (0..cfg.vsd_taus.len()).map(ErrorKind::Vsd).collect();
     let all = |_: &ImageEval| true;
     let with_depth = |im: &ImageEval| im.vsd;
@@ -199,6 +199,7 @@ pub fn build_report(
         per_object,
         curves,
         correspondence_error: None,
+        comparison: None,
         config: cfg.clone(),
     }
 }
