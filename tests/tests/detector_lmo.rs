@@ -2,10 +2,11 @@
 //! real LM-O test images of `../shared/data/lmo`: recall at IoU 0.5 and mean IoU of each
 //! object's best box against the ground truth's `bbox_visib`, per object and overall. The
 //! floors sit below what the shipped weights measured (see `assets/lmo/detector/README.md`);
-//! `--detections builtin` hands these boxes to the pipeline.
+//! `--detections builtin` hands these boxes to the pipeline. Split by image for `dpod detect
+//! --baseline`, the recall adds up to the same figures.
 use std::path::PathBuf;
 
-use dpod::detections::{detect_scene, score_detections, write_bop_detections};
+use dpod::detections::{detect_scene, recall_by_image, score_detections, write_bop_detections};
 use dpod::estimate::BuiltinDetector;
 use dpod_tests::{data_dir, gpu};
 
@@ -64,6 +65,54 @@ fn the_shipped_lmo_detector_finds_objects_in_real_images() {
         "mean IoU {} below {MEAN_IOU_FLOOR}",
         m.mean_iou
     );
+    // Split by image (`dpod detect --baseline`), the recall adds up to the report's, overall
+    // and per object; against a copy without the ape's boxes the comparison loses exactly the
+    // ape's recall, with an interval below zero, and nothing elsewhere.
+    let split = recall_by_image(&refs, &objects).unwrap();
+    let same = dpod_eval::compare::compare("recall@0.5", &split, &split, 500, 1).unwrap();
+    assert!((same.overall.candidate - m.recall).abs() < 1e-12);
+    for (id, o) in &r.per_object {
+        assert!(
+            (same.per_object[id].candidate - o.recall).abs() < 1e-12,
+            "object {id}"
+        );
+    }
+    let no_ape: Vec<Vec<_>> = scenes
+        .iter()
+        .map(|(_, d)| {
+            d.iter()
+                .map(|im| {
+                    let mut im = im.clone();
+                    im.detections.retain(|x| x.obj_id != 1);
+                    im
+                })
+                .collect()
+        })
+        .collect();
+    let worse: Vec<_> = scenes
+        .iter()
+        .zip(&no_ape)
+        .map(|((s, _), d)| (s, d.as_slice()))
+        .collect();
+    let c = dpod_eval::compare::compare(
+        "recall@0.5",
+        &split,
+        &recall_by_image(&worse, &objects).unwrap(),
+        2000,
+        1,
+    )
+    .unwrap();
+    let ape = &c.per_object[&1];
+    assert!(r.per_object[&1].recall > 0.2);
+    assert!(
+        (ape.delta + r.per_object[&1].recall).abs() < 1e-12,
+        "{ape:?}"
+    );
+    assert!(ape.high < 0.0, "{ape:?}");
+    assert!(c
+        .per_object
+        .iter()
+        .all(|(id, d)| *id == 1 || d.delta == 0.0));
     // The detections file round-trips through the BOP reader of `dpod estimate`.
     let out = std::env::temp_dir().join(format!("dpod-lmo-dets-{}.json", std::process::id()));
     let all: Vec<_> = scenes.iter().flat_map(|(_, d)| d.iter().cloned()).collect();

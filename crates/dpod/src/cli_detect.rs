@@ -4,7 +4,9 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::Args;
-use dpod::detections::{detect_scene, score_detections, write_bop_detections};
+use dpod::detections::{
+    detect_scene, recall_by_image, score_detections, write_bop_detections, DetectedImage,
+};
 use dpod::estimate::BuiltinDetector;
 
 #[derive(Args)]
@@ -35,6 +37,12 @@ pub struct DetectArgs {
     /// (`.eval.json`).
     #[arg(long)]
     out: PathBuf,
+    /// A baseline's BOP detections JSON of the same images (e.g. another detector's `dpod
+    /// detect --out`): the scores add the recall@0.5 difference against it, overall and per
+    /// object, with its 95 % interval from a paired bootstrap over the images
+    /// (`dpod_eval::compare`; fixed seed).
+    #[arg(long)]
+    baseline: Option<PathBuf>,
 }
 
 pub fn run(args: &DetectArgs) -> Result<()> {
@@ -50,7 +58,19 @@ pub fn run(args: &DetectArgs) -> Result<()> {
         NamedPath::new("--out", &args.out),
         NamedPath::new("the scores written beside --out", &scores_path),
     ];
-    outputs::check_distinct(&outs, &[NamedPath::new("--detector", &args.detector)])?;
+    let mut inputs = vec![NamedPath::new("--detector", &args.detector)];
+    inputs.extend(
+        args.baseline
+            .iter()
+            .map(|b| NamedPath::new("--baseline", b)),
+    );
+    outputs::check_distinct(&outs, &inputs)?;
+    // The baseline is read before any work, so a bad file costs nothing.
+    let baseline = args
+        .baseline
+        .as_ref()
+        .map(|b| dpod::estimate::load_detections(b))
+        .transpose()?;
     for o in &outs {
         outputs::prepare_file(&o.what, &o.path)?;
         outputs::remove_stale_temporaries(&o.path);
@@ -97,7 +117,39 @@ pub fn run(args: &DetectArgs) -> Result<()> {
     );
     if scenes.iter().all(|(s, _)| s.gt_info.is_some()) {
         let refs: Vec<_> = scenes.iter().map(|(s, d)| (s, d.as_slice())).collect();
-        let r = score_detections(&refs, &objects)?;
+        let mut r = score_detections(&refs, &objects)?;
+        if let (Some(base), Some(path)) = (&baseline, &args.baseline) {
+            // The baseline's boxes of the same images (none where it has none).
+            let theirs: Vec<Vec<DetectedImage>> = scenes
+                .iter()
+                .map(|(_, d)| {
+                    d.iter()
+                        .map(|im| DetectedImage {
+                            detections: base
+                                .get(&(im.scene_id, im.im_id))
+                                .cloned()
+                                .unwrap_or_default(),
+                            seconds: 0.0,
+                            ..im.clone()
+                        })
+                        .collect()
+                })
+                .collect();
+            let base_refs: Vec<_> = scenes
+                .iter()
+                .zip(&theirs)
+                .map(|((s, _), d)| (s, d.as_slice()))
+                .collect();
+            let c = dpod_eval::compare::compare(
+                "recall@0.5",
+                &recall_by_image(&base_refs, &objects)?,
+                &recall_by_image(&refs, &objects)?,
+                dpod_eval::compare::DEFAULT_RESAMPLES,
+                0,
+            )
+            .with_context(|| format!("comparing with {}", path.display()))?;
+            r.comparison = Some(c);
+        }
         println!("object  targets  recall@0.5  mean IoU  precision");
         for (id, m) in &r.per_object {
             println!(
@@ -114,6 +166,9 @@ pub fn run(args: &DetectArgs) -> Result<()> {
             m.precision,
             1e3 * r.seconds_per_image
         );
+        if let (Some(c), Some(b)) = (&r.comparison, &args.baseline) {
+            print!("{}", c.table(&b.display().to_string()));
+        }
         let p = scores_path;
         dpod::data::write_atomic(&p, serde_json::to_string_pretty(&r)?.as_bytes())
             .with_context(|| format!("writing {}", p.display()))?;

@@ -117,6 +117,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         )?;
         let d = models.diameters();
         let c = dpod_eval::compare::compare(
+            dpod_eval::compare::AR_FIGURE,
             &dpod_eval::compare::image_scores(&base_images, &d, &cfg),
             &dpod_eval::compare::image_scores(&images, &d, &cfg),
             dpod_eval::compare::DEFAULT_RESAMPLES,

@@ -87,19 +87,30 @@ pub struct DetectionReport {
     pub per_object: BTreeMap<u32, DetectionMetrics>,
     pub images: usize,
     pub seconds_per_image: f64,
+    /// The recall against a baseline's detections of the same images, when one was given
+    /// (`dpod detect --baseline`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub comparison: Option<dpod_eval::compare::Comparison>,
 }
 
-/// Scores `images` against `scene`'s ground truth: every instance of one of `objects` with
+/// One image's boxes and targets as the detection metrics take them: class indices into the
+/// detector's `objects`, `[x0, y0, x1, y1]` pixel extents.
+struct ScoredImage {
+    scene_id: u32,
+    im_id: u32,
+    dets: Vec<dpod_detect::Detection>,
+    truth: Vec<(usize, [f32; 4])>,
+}
+
+/// The boxes and targets of every image of `scenes`: every instance of one of `objects` with
 /// visible pixels (`bbox_visib`, as a pixel extent `[x, y, x + w + 1, y + h + 1]`) is a
-/// target; the best box of its object in the image is matched to it.
-pub fn score_detections(
+/// target.
+fn scored_images(
     scenes: &[(&Scene, &[DetectedImage])],
     objects: &[u32],
-) -> Result<DetectionReport> {
+) -> Result<Vec<ScoredImage>> {
     let class = |id: u32| objects.iter().position(|&o| o == id);
-    let mut dets = Vec::new();
-    let mut truth = Vec::new();
-    let mut secs = 0.0;
+    let mut out = Vec::new();
     for (scene, images) in scenes {
         let info = scene.gt_info.as_ref().with_context(|| {
             format!(
@@ -108,14 +119,13 @@ pub fn score_detections(
             )
         })?;
         for im in images.iter() {
-            secs += im.seconds;
             let gt = scene
                 .gt
                 .get(&im.im_id)
                 .map(Vec::as_slice)
                 .unwrap_or_default();
             let gi = info.get(&im.im_id).map(Vec::as_slice).unwrap_or_default();
-            let t: Vec<(usize, [f32; 4])> = gt
+            let truth: Vec<(usize, [f32; 4])> = gt
                 .iter()
                 .zip(gi)
                 .filter_map(|(g, i)| {
@@ -132,7 +142,7 @@ pub fn score_detections(
                     ))
                 })
                 .collect();
-            let d: Vec<dpod_detect::Detection> = im
+            let dets: Vec<dpod_detect::Detection> = im
                 .detections
                 .iter()
                 .filter_map(|d| {
@@ -148,10 +158,63 @@ pub fn score_detections(
                     })
                 })
                 .collect();
-            truth.push(t);
-            dets.push(d);
+            out.push(ScoredImage {
+                scene_id: scene.scene_id,
+                im_id: im.im_id,
+                dets,
+                truth,
+            });
         }
     }
+    Ok(out)
+}
+
+/// The recall at IoU 0.5 of `images` split by image, as [`dpod_eval::compare`] takes it: per
+/// image and object (its targets, the targets found), for a paired comparison of two
+/// detectors on the same scenes. Matching pairs only boxes and targets of one class, so the
+/// per-object counts add up to [`score_detections`]' recall.
+pub fn recall_by_image(
+    scenes: &[(&Scene, &[DetectedImage])],
+    objects: &[u32],
+) -> Result<Vec<dpod_eval::compare::ImageScore>> {
+    Ok(scored_images(scenes, objects)?
+        .into_iter()
+        .map(|im| {
+            let mut per_object = BTreeMap::new();
+            for (c, &id) in objects.iter().enumerate() {
+                let t: Vec<_> = im.truth.iter().filter(|x| x.0 == c).copied().collect();
+                if t.is_empty() {
+                    continue;
+                }
+                let d: Vec<_> = im.dets.iter().filter(|d| d.class == c).copied().collect();
+                let m = detection_metrics(&[d], &[t]);
+                let found = (m.recall * m.objects as f64).round();
+                per_object.insert(id, (m.objects, found));
+            }
+            dpod_eval::compare::ImageScore {
+                scene_id: im.scene_id,
+                im_id: im.im_id,
+                per_object,
+            }
+        })
+        .collect())
+}
+
+/// Scores `images` against `scene`'s ground truth: every instance of one of `objects` with
+/// visible pixels (`bbox_visib`, as a pixel extent `[x, y, x + w + 1, y + h + 1]`) is a
+/// target; the best box of its object in the image is matched to it.
+pub fn score_detections(
+    scenes: &[(&Scene, &[DetectedImage])],
+    objects: &[u32],
+) -> Result<DetectionReport> {
+    let secs: f64 = scenes
+        .iter()
+        .flat_map(|(_, images)| images.iter().map(|im| im.seconds))
+        .sum();
+    let (dets, truth): (Vec<_>, Vec<_>) = scored_images(scenes, objects)?
+        .into_iter()
+        .map(|im| (im.dets, im.truth))
+        .unzip();
     let mut per_object = BTreeMap::new();
     for (c, &id) in objects.iter().enumerate() {
         let only = |v: &Vec<dpod_detect::Detection>| -> Vec<dpod_detect::Detection> {
@@ -172,5 +235,6 @@ pub fn score_detections(
         per_object,
         images: dets.len(),
         seconds_per_image: secs / dets.len().max(1) as f64,
+        comparison: None,
     })
 }

@@ -236,6 +236,32 @@ fn eval_detect_refine_solve_render_refuse_bad_options_and_outputs() {
         s(&d.join("file/dets.json")),
     ]);
     assert_refused(&o, &["--out"]);
+    // A malformed --baseline is refused, naming it, before the detector is read; so is a
+    // --baseline that --out would overwrite.
+    let bad = d.join("bad_base.json");
+    std::fs::write(&bad, b"not json").unwrap();
+    let out = d.join("dets_b.json");
+    for (base, needles) in [
+        (
+            bad.clone(),
+            vec!["bad_base.json", "not a BOP detections list"],
+        ),
+        (out.clone(), vec!["--out", "is the input --baseline"]),
+    ] {
+        let o = dpod(&[
+            "detect",
+            "--dataset",
+            ds,
+            "--detector",
+            "x.safetensors",
+            "--out",
+            s(&out),
+            "--baseline",
+            s(&base),
+        ]);
+        assert_refused(&o, &needles);
+        assert!(!out.exists());
+    }
     // `dpod refine`.
     let o = dpod(&[
         "refine",

@@ -104,6 +104,8 @@ impl Delta {
 /// The candidate against the baseline, overall and per object.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Comparison {
+    /// What is compared (e.g. `AR (MSSD + MSPD)`, `recall@0.5`).
+    pub figure: String,
     pub images: usize,
     pub resamples: usize,
     pub seed: u64,
@@ -125,9 +127,15 @@ pub struct MedianComparison {
 /// Resamples [`compare`] draws unless told otherwise.
 pub const DEFAULT_RESAMPLES: usize = 10_000;
 
+/// The figure [`image_scores`] splits by image.
+pub const AR_FIGURE: &str = "AR (MSSD + MSPD)";
+
 /// Compares candidate `b` with baseline `a`, both scored on the same images and targets, with
-/// `resamples` bootstrap draws of the images from `seed` (deterministic).
+/// `resamples` bootstrap draws of the images from `seed` (deterministic). `figure` names what
+/// the images' (count, score) pairs add up to: [`AR_FIGURE`] for [`image_scores`], or any
+/// other ratio of sums over images, such as a detector's recall (objects, objects found).
 pub fn compare(
+    figure: &str,
     a: &[ImageScore],
     b: &[ImageScore],
     resamples: usize,
@@ -189,6 +197,7 @@ pub fn compare(
     let overall = deltas.next().expect("the overall figure");
     let per_object = objects.iter().copied().zip(deltas).collect();
     Ok(Comparison {
+        figure: figure.to_string(),
         images: a.len(),
         resamples,
         seed,
@@ -312,9 +321,9 @@ impl Comparison {
         let mut s = String::new();
         let _ = writeln!(
             s,
-            "against {baseline} (AR MSSD + MSPD; paired bootstrap over the {} images, {} \
-             resamples, seed {}):",
-            self.images, self.resamples, self.seed
+            "against {baseline} ({}; paired bootstrap over the {} images, {} resamples, seed \
+             {}):",
+            self.figure, self.images, self.resamples, self.seed
         );
         let _ = writeln!(
             s,
@@ -372,7 +381,7 @@ mod tests {
         let a: Vec<ImageScore> = (0..7)
             .map(|i| image(i, &[(1, 1, 0.1 * i as f64), (5, 2, 0.3)]))
             .collect();
-        let c = compare(&a, &a, 500, 3).unwrap();
+        let c = compare(AR_FIGURE, &a, &a, 500, 3).unwrap();
         for d in std::iter::once(&c.overall).chain(c.per_object.values()) {
             assert_eq!(
                 (d.delta, d.low, d.high, d.share_above),
@@ -399,7 +408,7 @@ mod tests {
                 image(x.im_id, &[(1, 1, s1), (8, 1, 0.1)])
             })
             .collect();
-        let c = compare(&a, &b, 2000, 11).unwrap();
+        let c = compare(AR_FIGURE, &a, &b, 2000, 11).unwrap();
         let (sa, sb): (f64, f64) = (
             a.iter()
                 .map(|x| x.per_object.values().map(|v| v.1).sum::<f64>())
@@ -418,7 +427,7 @@ mod tests {
         // Lucky: the same total gain (2.0 of score) on one image only.
         let mut lucky = a.clone();
         lucky[7].per_object.get_mut(&1).unwrap().1 += 0.05 * n as f64;
-        let l = compare(&a, &lucky, 2000, 11).unwrap();
+        let l = compare(AR_FIGURE, &a, &lucky, 2000, 11).unwrap();
         assert!((l.overall.delta - c.overall.delta).abs() < 1e-12);
         assert!(
             l.overall.low <= 0.0 && l.overall.high > 0.0,
@@ -427,12 +436,12 @@ mod tests {
         );
         assert!(l.overall.share_above < 0.9, "{:?}", l.overall);
         assert_eq!(
-            compare(&a, &lucky, 2000, 11).unwrap(),
+            compare(AR_FIGURE, &a, &lucky, 2000, 11).unwrap(),
             l,
             "deterministic for a seed"
         );
         assert_ne!(
-            compare(&a, &lucky, 2000, 12).unwrap(),
+            compare(AR_FIGURE, &a, &lucky, 2000, 12).unwrap(),
             l,
             "the seed matters"
         );
@@ -498,7 +507,7 @@ mod tests {
         let mssd = curve(&images, &[ErrorKind::Mssd], &cfg.mssd_ths, &diameters, &all);
         let mspd = curve(&images, &[ErrorKind::Mspd], &cfg.mspd_ths, &diameters, &all);
         let scores = image_scores(&images, &diameters, &cfg);
-        let c = compare(&scores, &scores, 10, 0).unwrap();
+        let c = compare(AR_FIGURE, &scores, &scores, 10, 0).unwrap();
         let want = (mssd.average + mspd.average) / 2.0;
         assert!(
             want > 0.0 && want < 1.0,
@@ -573,20 +582,20 @@ mod tests {
     fn evaluations_of_other_targets_are_refused() {
         let a = vec![image(1, &[(1, 1, 0.5)]), image(2, &[(1, 1, 0.5)])];
         let short = vec![image(1, &[(1, 1, 0.5)])];
-        assert!(compare(&a, &short, 10, 0)
+        assert!(compare(AR_FIGURE, &a, &short, 10, 0)
             .unwrap_err()
             .to_string()
             .contains("images"));
         let other = vec![image(1, &[(1, 1, 0.5)]), image(3, &[(1, 1, 0.5)])];
-        assert!(compare(&a, &other, 10, 0)
+        assert!(compare(AR_FIGURE, &a, &other, 10, 0)
             .unwrap_err()
             .to_string()
             .contains("2/2"));
         let more = vec![image(1, &[(1, 2, 0.5)]), image(2, &[(1, 1, 0.5)])];
-        assert!(compare(&a, &more, 10, 0)
+        assert!(compare(AR_FIGURE, &a, &more, 10, 0)
             .unwrap_err()
             .to_string()
             .contains("targets"));
-        assert!(compare(&a, &a, 0, 0).is_err());
+        assert!(compare(AR_FIGURE, &a, &a, 0, 0).is_err());
     }
 }
