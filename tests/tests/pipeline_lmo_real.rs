@@ -17,26 +17,26 @@ use dpod_geometry::PnpRansacOptions;
 use dpod_tests::{data_dir, gpu};
 
 /// Measured with ground-truth boxes (383 crops, 382 poses, 365 targets; the eggbox after
-/// stage 8, the cat and the can after stage 6, the duck and the driller after stage 5, the
-/// others after stage 4, the shipped bf16 weights): AR_MSSD 0.177, AR_MSPD 0.494, AR (MSSD +
-/// MSPD) 0.335, ADD(-S) 0.104; mean mask IoU 0.703 against 0.592 for the box as the mask;
-/// median correspondence error 27.8 mm against 49.2 mm for the model centre as every
-/// prediction (0.56 of it). After stage 3 everywhere: AR 0.233, 0.71 of the centre's error.
+/// stage 8, the cat and the can after stage 6, the duck, the driller and the holepuncher after
+/// stage 5, the others after stage 4, the shipped bf16 weights): AR_MSSD 0.192, AR_MSPD 0.525,
+/// AR (MSSD + MSPD) 0.359, ADD(-S) 0.118; mean mask IoU 0.703 against 0.592 for the box as the
+/// mask; median correspondence error 26.5 mm against 49.2 mm for the model centre as every
+/// prediction (0.54 of it). After stage 3 everywhere: AR 0.233, 0.71 of the centre's error.
 const GT_FLOORS: Floors = Floors {
-    ar: 0.32,
-    ar_mspd: 0.48,
-    corr_over_centre: 0.58,
+    ar: 0.345,
+    ar_mspd: 0.51,
+    corr_over_centre: 0.56,
 };
 /// With the built-in detector's boxes (the MobileNetV2-backbone detector after its second
 /// textured-clutter stage, stage 4; 282 poses, 207 crops on an instance of their object):
-/// AR_MSSD 0.087, AR_MSPD 0.277, AR 0.182 (0.156 after its stage 3, 0.139 after its stage 2,
-/// 0.104 after its stage 1, 0.038 with the earlier plain detector), ADD(-S) 0.060, mean mask
-/// IoU 0.776 against 0.533 for the box, median correspondence error 27.2 mm against the
-/// centre's 45.7 mm over 206 of those crops (0.60 of it).
+/// AR_MSSD 0.088, AR_MSPD 0.276, AR 0.182 (0.156 after its stage 3, 0.139 after its stage 2,
+/// 0.104 after its stage 1, 0.038 with the earlier plain detector), ADD(-S) 0.068, mean mask
+/// IoU 0.775 against 0.533 for the box, median correspondence error 25.2 mm against the
+/// centre's 45.7 mm over those crops (0.55 of it).
 const BUILTIN_FLOORS: Floors = Floors {
     ar: 0.17,
     ar_mspd: 0.26,
-    corr_over_centre: 0.62,
+    corr_over_centre: 0.58,
 };
 /// How far CENet's real-image masks must beat the box taken as the mask (mean IoU).
 const MASK_OVER_BOX: f64 = 0.05;

@@ -41,7 +41,10 @@
 //! 0.329 -> 0.327, the eggbox level); 332 s alone. With the can's stage 6 and the driller's
 //! stage 5 (interpolated back to their start, 2026-12-25): 0.3353 -> 0.3466 (AR_MSSD 0.1767 ->
 //! 0.1934, AR_MSPD 0.4940 -> 0.4997; the can 0.285 -> 0.355, the driller level, the duck 0.329
-//! -> 0.327); 328 s beside a CENet evaluation.
+//! -> 0.327); 328 s beside a CENet evaluation. With the holepuncher's 2,400-step stage 5
+//! (2026-12-25, evening): 0.3586 -> 0.3671 (AR_MSSD 0.1923 -> 0.2060, AR_MSPD 0.5249 ->
+//! 0.5282; the can 0.285 -> 0.355, the holepuncher 0.379 -> 0.361); 290 s beside a training
+//! run.
 use std::collections::BTreeSet;
 use std::path::PathBuf;
 
