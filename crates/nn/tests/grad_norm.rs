@@ -413,10 +413,29 @@ fn run_instance_norm(ctx: &Arc<GpuContext>, r: &mut ChaCha8Rng, shape: [usize; 4
         .map(|(&a, b)| a as f64 + b)
         .collect();
     let tol = 1e-5 * ((n * h * w) as f64).sqrt();
+    // dgamma = Σ dy · x̂: an f32 mean that is off by a few ulps of |mean| shifts every x̂ of
+    // its (image, channel) by that times rstd, which adds that shift times Σ dy. With a large
+    // offset (means near 100 and a spread near 1) this term exceeds `tol`; it is allowed for,
+    // at 4 ulps, from the f64 statistics of the inputs.
+    let mut mean_shift = 0f64;
+    for ch in 0..c {
+        let mut per_channel = 0f64;
+        for img in 0..n {
+            let idx = |p: usize| (img * h * w + p) * c + ch;
+            let (m, sdy) = (0..h * w).fold((0f64, 0f64), |(m, s), p| {
+                (m + xd[idx(p)], s + dy[idx(p)] as f64)
+            });
+            let m = m / (h * w) as f64;
+            let var = (0..h * w).map(|p| (xd[idx(p)] - m).powi(2)).sum::<f64>() / (h * w) as f64;
+            let rstd = 1.0 / (var + eps as f64).sqrt();
+            per_channel += 4.0 * f32::EPSILON as f64 * m.abs() * rstd * sdy.abs();
+        }
+        mean_shift = mean_shift.max(per_channel);
+    }
     assert_close(
         &gg.read(ctx).unwrap(),
         &want_gg,
-        tol,
+        tol + mean_shift,
         &format!("{what}: dgamma"),
     );
     assert_close(
