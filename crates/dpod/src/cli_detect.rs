@@ -125,12 +125,13 @@ pub fn run(args: &DetectArgs) -> Result<()> {
                 .map(|(_, d)| {
                     d.iter()
                         .map(|im| DetectedImage {
+                            scene_id: im.scene_id,
+                            im_id: im.im_id,
                             detections: base
                                 .get(&(im.scene_id, im.im_id))
                                 .cloned()
                                 .unwrap_or_default(),
                             seconds: 0.0,
-                            ..im.clone()
                         })
                         .collect()
                 })

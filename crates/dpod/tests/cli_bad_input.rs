@@ -206,12 +206,25 @@ fn eval_detect_refine_solve_render_refuse_bad_options_and_outputs() {
     ]);
     assert_refused(&o, &["--out", "is the input --results"]);
     assert!(std::fs::read(&results).unwrap().starts_with(b"scene_id"));
-    // `dpod detect`: option ranges and an output under a file.
+    // `dpod detect`: option ranges, a malformed --baseline (named, and refused before the
+    // detector is read), a --baseline that --out would overwrite, and an output under a file.
+    // Nothing is written.
     std::fs::write(d.join("file"), b"keep").unwrap();
+    let bad = d.join("bad_base.json");
+    std::fs::write(&bad, b"not json").unwrap();
+    let out = d.join("dets.json");
     for (args, needles) in [
         (vec!["--score", "2"], vec!["--score", "2"]),
         (vec!["--score", "NaN"], vec!["--score", "NaN"]),
         (vec!["--per-object", "0"], vec!["--per-object", "0"]),
+        (
+            vec!["--baseline", s(&bad)],
+            vec!["bad_base.json", "not a BOP detections list"],
+        ),
+        (
+            vec!["--baseline", s(&out)],
+            vec!["--out", "is the input --baseline"],
+        ),
     ] {
         let mut a = vec![
             "detect",
@@ -220,11 +233,11 @@ fn eval_detect_refine_solve_render_refuse_bad_options_and_outputs() {
             "--detector",
             "x.safetensors",
             "--out",
+            s(&out),
         ];
-        let out = d.join("dets.json");
-        a.push(s(&out));
         a.extend(args);
         assert_refused(&dpod(&a), &needles);
+        assert!(!out.exists());
     }
     let o = dpod(&[
         "detect",
@@ -236,32 +249,6 @@ fn eval_detect_refine_solve_render_refuse_bad_options_and_outputs() {
         s(&d.join("file/dets.json")),
     ]);
     assert_refused(&o, &["--out"]);
-    // A malformed --baseline is refused, naming it, before the detector is read; so is a
-    // --baseline that --out would overwrite.
-    let bad = d.join("bad_base.json");
-    std::fs::write(&bad, b"not json").unwrap();
-    let out = d.join("dets_b.json");
-    for (base, needles) in [
-        (
-            bad.clone(),
-            vec!["bad_base.json", "not a BOP detections list"],
-        ),
-        (out.clone(), vec!["--out", "is the input --baseline"]),
-    ] {
-        let o = dpod(&[
-            "detect",
-            "--dataset",
-            ds,
-            "--detector",
-            "x.safetensors",
-            "--out",
-            s(&out),
-            "--baseline",
-            s(&base),
-        ]);
-        assert_refused(&o, &needles);
-        assert!(!out.exists());
-    }
     // `dpod refine`.
     let o = dpod(&[
         "refine",

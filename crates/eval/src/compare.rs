@@ -17,7 +17,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use crate::correspondence::InstanceCorrError;
+use crate::correspondence::{median, InstanceCorrError};
 use crate::scores::{count, ErrorKind};
 use crate::{EvalConfig, ImageEval};
 
@@ -300,18 +300,6 @@ fn bootstrap(
         }
     }
     draws
-}
-
-/// The median as [`crate::correspondence::summarize`] takes it (the mean of the two middle
-/// values of an even count); NaN when empty.
-fn median(v: &mut [f64]) -> f64 {
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    match n {
-        0 => f64::NAN,
-        _ if n % 2 == 1 => v[n / 2],
-        _ => 0.5 * (v[n / 2 - 1] + v[n / 2]),
-    }
 }
 
 impl Comparison {

@@ -85,20 +85,25 @@ pub struct CorrSummary {
     pub per_object: BTreeMap<u32, CorrStats>,
 }
 
-fn stats(v: &mut [f64]) -> CorrStats {
+/// The median of `v` (sorted in place): the mean of the two middle values of an even count,
+/// NaN when empty.
+pub(crate) fn median(v: &mut [f64]) -> f64 {
     v.sort_by(f64::total_cmp);
     let n = v.len();
-    let median = if n == 0 {
+    if n == 0 {
         f64::NAN
     } else if n % 2 == 1 {
         v[n / 2]
     } else {
         0.5 * (v[n / 2 - 1] + v[n / 2])
-    };
+    }
+}
+
+fn stats(v: &mut [f64]) -> CorrStats {
     CorrStats {
-        instances: n,
-        mean: v.iter().sum::<f64>() / n.max(1) as f64,
-        median,
+        instances: v.len(),
+        mean: v.iter().sum::<f64>() / v.len().max(1) as f64,
+        median: median(v),
     }
 }
 
