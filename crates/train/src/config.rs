@@ -765,7 +765,9 @@ mod tests {
     }
 
     /// Every stage config of the shipped LM-O CENets loads and validates, and each stage after
-    /// the first starts from the stage before's output folder (what `cargo xtask train-lmo` runs).
+    /// the first starts from the stage before's output folder (what `cargo xtask train-lmo` runs),
+    /// from the file that stage would ship: its interpolation back to its start where it has
+    /// `interpolate_start`, else its tail's mean where it has `average`, else its last weights.
     #[test]
     fn the_shipped_lmo_cenet_configs_load_and_chain() {
         let root = Path::new(concat!(
@@ -775,6 +777,7 @@ mod tests {
         let mut stages_seen = 0;
         for id in [1, 5, 6, 8, 9, 10, 11, 12] {
             let dir = root.join(format!("obj_{id:06}"));
+            let mut shipped_before = "";
             let mut names = vec!["train.json".to_string(), "finetune.json".to_string()];
             names.extend(
                 (3..)
@@ -803,7 +806,20 @@ mod tests {
                         init.display(),
                         want.display()
                     );
+                    assert!(
+                        init.file_name().is_some_and(|f| f == shipped_before),
+                        "{}: init_weights {} is not the {shipped_before} the stage before ships",
+                        p.display(),
+                        init.display(),
+                    );
                 }
+                shipped_before = if c.interpolate_start.is_some() {
+                    "model_interpolated.safetensors"
+                } else if c.average.is_some() {
+                    "model_average.safetensors"
+                } else {
+                    "model.safetensors"
+                };
                 stages_seen += 1;
             }
         }
