@@ -234,12 +234,30 @@ fn run_batch_norm(ctx: &Arc<GpuContext>, r: &mut ChaCha8Rng, shape: [usize; 4], 
     );
     assert_close(&rm, &want_rm, 1e-5, &format!("{what}: running mean"));
     assert_close(&rv, &want_rv, 1e-4, &format!("{what}: running var"));
-    assert_close(
-        &dx.read_nhwc(ctx).unwrap(),
-        &wb.dx,
-        1e-4,
-        &format!("{what}: dx"),
-    );
+    // dx = γ rstd (dy − mean(dy) − x̂ mean(dy x̂)): an f32 mean a few ulps of |mean| off
+    // shifts every x̂ of its channel by s = that times rstd, which moves dx by up to
+    // γ rstd s (|mean(dy x̂)| + |x̂| |mean(dy)|). With two values per channel whose spread is
+    // near √eps (the [2, 1, 1, 7] case at some seeds) rstd is in the hundreds and this
+    // exceeds 1e-4; it is allowed for, at 4 ulps, from the f64 statistics.
+    let got_dx = dx.read_nhwc(ctx).unwrap();
+    for (i, (&g, &want_dx)) in got_dx.iter().zip(&wb.dx).enumerate() {
+        let ch = i % c;
+        let (mean, rstd) = (want.mean[ch], want.rstd[ch]);
+        let xhat = |p: usize| (xd[p * c + ch] - mean) * rstd;
+        let mean_dy = (0..m).map(|p| dy[p * c + ch] as f64).sum::<f64>() / m as f64;
+        let mean_dy_xhat = (0..m).map(|p| dy[p * c + ch] as f64 * xhat(p)).sum::<f64>() / m as f64;
+        let shift = 4.0 * f32::EPSILON as f64 * mean.abs() * rstd;
+        let allowed = 1e-4 * (1.0 + want_dx.abs())
+            + gamma[ch] as f64
+                * rstd
+                * shift
+                * (mean_dy_xhat.abs() + xhat(i / c).abs() * mean_dy.abs());
+        assert!(
+            (g as f64 - want_dx).abs() <= allowed,
+            "{what}: dx: element {i} of {}: gpu {g} vs cpu {want_dx} (allowed {allowed})",
+            got_dx.len()
+        );
+    }
     let want_gg: Vec<f64> = g0
         .iter()
         .zip(&wb.dgamma)
