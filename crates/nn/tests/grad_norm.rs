@@ -239,19 +239,23 @@ fn run_batch_norm(ctx: &Arc<GpuContext>, r: &mut ChaCha8Rng, shape: [usize; 4], 
     // γ rstd s (|mean(dy x̂)| + |x̂| |mean(dy)|). With two values per channel whose spread is
     // near √eps (the [2, 1, 1, 7] case at some seeds) rstd is in the hundreds and this
     // exceeds 1e-4; it is allowed for, at 4 ulps, from the f64 statistics.
+    let xhat = |i: usize| (xd[i] - want.mean[i % c]) * want.rstd[i % c];
+    // Per channel: mean(dy), mean(dy x̂).
+    let (mut mean_dy, mut mean_dy_xhat) = (vec![0f64; c], vec![0f64; c]);
+    for (i, &d) in dy.iter().enumerate() {
+        mean_dy[i % c] += d as f64 / m as f64;
+        mean_dy_xhat[i % c] += d as f64 * xhat(i) / m as f64;
+    }
     let got_dx = dx.read_nhwc(ctx).unwrap();
     for (i, (&g, &want_dx)) in got_dx.iter().zip(&wb.dx).enumerate() {
         let ch = i % c;
-        let (mean, rstd) = (want.mean[ch], want.rstd[ch]);
-        let xhat = |p: usize| (xd[p * c + ch] - mean) * rstd;
-        let mean_dy = (0..m).map(|p| dy[p * c + ch] as f64).sum::<f64>() / m as f64;
-        let mean_dy_xhat = (0..m).map(|p| dy[p * c + ch] as f64 * xhat(p)).sum::<f64>() / m as f64;
-        let shift = 4.0 * f32::EPSILON as f64 * mean.abs() * rstd;
+        let rstd = want.rstd[ch];
+        let shift = 4.0 * f32::EPSILON as f64 * want.mean[ch].abs() * rstd;
         let allowed = 1e-4 * (1.0 + want_dx.abs())
             + gamma[ch] as f64
                 * rstd
                 * shift
-                * (mean_dy_xhat.abs() + xhat(i / c).abs() * mean_dy.abs());
+                * (mean_dy_xhat[ch].abs() + xhat(i).abs() * mean_dy[ch].abs());
         assert!(
             (g as f64 - want_dx).abs() <= allowed,
             "{what}: dx: element {i} of {}: gpu {g} vs cpu {want_dx} (allowed {allowed})",
@@ -434,18 +438,15 @@ fn run_instance_norm(ctx: &Arc<GpuContext>, r: &mut ChaCha8Rng, shape: [usize; 4
     // dgamma = Σ dy · x̂: an f32 mean that is off by a few ulps of |mean| shifts every x̂ of
     // its (image, channel) by that times rstd, which adds that shift times Σ dy. With a large
     // offset (means near 100 and a spread near 1) this term exceeds `tol`; it is allowed for,
-    // at 4 ulps, from the f64 statistics of the inputs.
+    // at 4 ulps, from the f64 reference's statistics.
     let mut mean_shift = 0f64;
     for ch in 0..c {
         let mut per_channel = 0f64;
         for img in 0..n {
-            let idx = |p: usize| (img * h * w + p) * c + ch;
-            let (m, sdy) = (0..h * w).fold((0f64, 0f64), |(m, s), p| {
-                (m + xd[idx(p)], s + dy[idx(p)] as f64)
-            });
-            let m = m / (h * w) as f64;
-            let var = (0..h * w).map(|p| (xd[idx(p)] - m).powi(2)).sum::<f64>() / (h * w) as f64;
-            let rstd = 1.0 / (var + eps as f64).sqrt();
+            let sdy: f64 = (0..h * w)
+                .map(|p| dy[(img * h * w + p) * c + ch] as f64)
+                .sum();
+            let (m, rstd) = (want.mean[img * c + ch], want.rstd[img * c + ch]);
             per_channel += 4.0 * f32::EPSILON as f64 * m.abs() * rstd * sdy.abs();
         }
         mean_shift = mean_shift.max(per_channel);
